@@ -1,0 +1,79 @@
+"""Advantage estimators for PPO: GAE and Bootstrap Advantage Estimation (BAE).
+
+Pure torch functions over whole rollouts, no hidden state. Shapes use T for
+rollout steps, N for parallel environments and M+1 for the value sets of BAE
+(index 0: the un-augmented observations).
+
+Episode convention (CleanRL's): ``dones[t] == 1`` means observation t is the
+first of a new episode. Step t therefore bootstraps from V(s_{t+1}) with the
+mask ``1 - dones[t+1]``, and the last step with ``1 - next_done``.
+"""
+
+import torch
+
+
+def discounted_scan(deltas: torch.Tensor, discounts: torch.Tensor) -> torch.Tensor:
+    """Solve ``y[t] = deltas[t] + discounts[t] * y[t+1]`` backwards from ``y[T] = 0``.
+
+    deltas, discounts: [T, ...]. Returns y: [T, ...].
+
+    A Hillis-Steele parallel scan over time: each element is the affine map
+    ``x -> b + a x``; ceil(log2 T) rounds compose every map with the one
+    ``offset`` steps later, so no Python loop runs over the T steps.
+    """
+    a, b = discounts, deltas
+    horizon = deltas.shape[0]
+    offset = 1
+    while offset < horizon:
+        b = torch.cat((b[:-offset] + a[:-offset] * b[offset:], b[-offset:]))
+        a = torch.cat((a[:-offset] * a[offset:], a[-offset:]))
+        offset *= 2
+    return b
+
+
+def _check_rollout(rewards, values, dones, next_value, next_done):
+    if rewards.dim() != 2:
+        raise ValueError(f"rewards must be [T, N], got shape {tuple(rewards.shape)}")
+    if values.shape != rewards.shape or dones.shape != rewards.shape:
+        raise ValueError(
+            f"values {tuple(values.shape)} and dones {tuple(dones.shape)} "
+            f"must match rewards {tuple(rewards.shape)}"
+        )
+    if next_value.shape != rewards.shape[1:] or next_done.shape != rewards.shape[1:]:
+        raise ValueError(
+            f"next_value {tuple(next_value.shape)} and next_done {tuple(next_done.shape)} "
+            f"must be [N] = {tuple(rewards.shape[1:])}"
+        )
+
+
+def gae(rewards, values, dones, next_value, next_done, gamma: float, gae_lambda: float):
+    """Generalised Advantage Estimation (Schulman et al., 2016).
+
+    rewards, values, dones: [T, N]; next_value, next_done: [N] (the observation
+    after the rollout). Returns advantages [T, N] in the dtype of ``rewards``.
+    """
+    _check_rollout(rewards, values, dones, next_value, next_done)
+    dtype = rewards.dtype
+    not_done_next = 1.0 - torch.cat((dones[1:], next_done[None])).to(dtype)
+    values_next = torch.cat((values[1:], next_value[None])).to(dtype)
+    deltas = rewards + gamma * values_next * not_done_next - values.to(dtype)
+    return discounted_scan(deltas, gamma * gae_lambda * not_done_next)
+
+
+def bae(rewards, values, dones, next_value, next_done, gamma: float, gae_lambda: float):
+    """Bootstrap Advantage Estimation (paper Eq. 3-5).
+
+    values: [M+1, T, N] and next_value: [M+1, N], value estimates of the
+    observations under M transformations (index 0: none); rewards, dones:
+    [T, N]; next_done: [N]. Returns advantages [T, N].
+
+    Eq. 4 averages the M+1 k-step estimates and Eq. 5 weights the k-step
+    estimates as GAE does. Both are affine in the values, so the mean of the
+    M+1 GAE estimates equals GAE on the per-state mean value.
+    """
+    if values.dim() != 3 or next_value.dim() != 2 or values.shape[0] != next_value.shape[0]:
+        raise ValueError(
+            f"values must be [M+1, T, N] and next_value [M+1, N], got "
+            f"{tuple(values.shape)} and {tuple(next_value.shape)}"
+        )
+    return gae(rewards, values.mean(0), dones, next_value.mean(0), next_done, gamma, gae_lambda)

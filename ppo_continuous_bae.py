@@ -1,0 +1,421 @@
+"""PPO with GAE, BAE, RAD or DrAC on continuous control (DeepMind Control, PyBullet).
+
+One file, in the order it runs: arguments, environments, agent, rollout,
+advantage, update, logging. ``--method`` switches the one place where the
+methods differ; see README.md.
+"""
+
+import argparse
+import contextlib
+import difflib
+import importlib
+import importlib.util
+import io
+import os
+import random
+import sys
+import time
+import types
+from collections import deque
+
+import gymnasium as gym
+import numpy as np
+import torch
+import torch.nn as nn
+from torch.distributions import Normal
+from torch.utils.tensorboard import SummaryWriter
+
+import augmentations
+from advantage import bae, gae
+
+METHODS = ("gae", "bae", "rad", "drac")
+# Paper, Sec. IV-A: amplitude-scaling range per method.
+DEFAULT_AUG_RANGE = {"bae": (0.8, 1.4), "rad": (0.6, 1.2), "drac": (0.6, 1.2), "gae": (0.6, 1.2)}
+
+
+class OneLineErrorParser(argparse.ArgumentParser):
+    """Bad input: one error line on stderr and exit status 2."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def parse_args(argv=None):
+    p = OneLineErrorParser(
+        prog="ppo_continuous_bae.py",
+        description=__doc__.splitlines()[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("--env-id", default="dm_control/cartpole-three_poles-v0",
+                   help="gymnasium id: dm_control/<domain>-<task>-v0, HalfCheetahBulletEnv-v0, MinitaurBulletEnv-v0, ...")
+    p.add_argument("--method", default="bae", choices=METHODS, help="advantage estimator / augmentation baseline")
+    p.add_argument("--seed", type=int, default=1, help="seed of python, numpy, torch and the environments")
+    p.add_argument("--total-timesteps", type=int, default=2_000_000, help="environment steps to train for")
+    p.add_argument("--num-envs", type=int, default=1, help="parallel environments")
+    p.add_argument("--num-steps", type=int, default=2048, help="steps per environment per rollout")
+    p.add_argument("--num-minibatches", type=int, default=32, help="minibatches per epoch")
+    p.add_argument("--update-epochs", type=int, default=10, help="epochs over each rollout")
+    p.add_argument("--learning-rate", type=float, default=3e-4, help="Adam learning rate")
+    p.add_argument("--anneal-lr", action=argparse.BooleanOptionalAction, default=True,
+                   help="anneal the learning rate linearly to 0")
+    p.add_argument("--gamma", type=float, default=0.99, help="discount factor")
+    p.add_argument("--gae-lambda", type=float, default=0.95, help="lambda of GAE and BAE")
+    p.add_argument("--norm-adv", action=argparse.BooleanOptionalAction, default=True,
+                   help="normalise advantages per minibatch")
+    p.add_argument("--clip-coef", type=float, default=0.2, help="PPO surrogate clipping")
+    p.add_argument("--clip-vloss", action=argparse.BooleanOptionalAction, default=True,
+                   help="clip the value loss as PPO does")
+    p.add_argument("--ent-coef", type=float, default=0.0, help="entropy bonus coefficient")
+    p.add_argument("--vf-coef", type=float, default=0.5, help="value loss coefficient")
+    p.add_argument("--max-grad-norm", type=float, default=0.5, help="gradient clipping norm")
+    p.add_argument("--target-kl", type=float, default=None, help="stop the epochs early past this approximate KL")
+    p.add_argument("--aug", default="amplitude_scale",
+                   help=f"augmentation for bae/rad/drac: {', '.join(augmentations.names('vector'))}")
+    p.add_argument("--aug-low", type=float, default=None,
+                   help="amplitude_scale lower bound (default: 0.8 for bae, 0.6 for rad and drac)")
+    p.add_argument("--aug-high", type=float, default=None,
+                   help="amplitude_scale upper bound (default: 1.4 for bae, 1.2 for rad and drac)")
+    p.add_argument("--aug-per-sample", action=argparse.BooleanOptionalAction, default=False,
+                   help="amplitude_scale: one factor per observation instead of per element")
+    p.add_argument("--aug-std", type=float, default=0.1, help="gaussian_noise standard deviation")
+    p.add_argument("--bae-num-augs", type=int, default=1, help="BAE: augmented copies M of the rollout (paper: 1)")
+    p.add_argument("--bae-value-target", default="mean", choices=("mean", "clean", "original"),
+                   help="BAE value target: mean = A_BAE + mean_i V_i; clean = A_BAE + V_0; "
+                        "original = A_GAE + mean_i V_i (the authors' released code)")
+    p.add_argument("--drac-coef", type=float, default=0.1, help="DrAC: weight of the policy and value regularisers")
+    p.add_argument("--cuda", action=argparse.BooleanOptionalAction, default=True, help="use CUDA when available")
+    p.add_argument("--torch-deterministic", action=argparse.BooleanOptionalAction, default=True,
+                   help="torch.backends.cudnn.deterministic")
+    p.add_argument("--num-threads", type=int, default=1, help="torch CPU threads (1 suits a 64-64 MLP)")
+    p.add_argument("--exp-name", default=os.path.basename(__file__)[: -len(".py")], help="experiment name")
+    p.add_argument("--run-dir", default="runs", help="TensorBoard logs go to <run-dir>/<run name>")
+    p.add_argument("--run-name", default=None,
+                   help="run folder name (default: <env>__<exp-name>__<method>__<seed>__<unix time>)")
+    args = p.parse_args(argv)
+
+    positive = ("total_timesteps", "num_envs", "num_steps", "num_minibatches", "update_epochs",
+                "bae_num_augs", "num_threads", "learning_rate")
+    for name in positive:
+        if getattr(args, name) <= 0:
+            p.error(f"--{name.replace('_', '-')} must be positive, got {getattr(args, name)}")
+    if not 0 < args.gamma <= 1 or not 0 <= args.gae_lambda <= 1:
+        p.error("--gamma must be in (0, 1] and --gae-lambda in [0, 1]")
+    args.batch_size = args.num_envs * args.num_steps
+    if args.batch_size % args.num_minibatches:
+        p.error(f"--num-minibatches {args.num_minibatches} does not divide the batch "
+                f"num-envs x num-steps = {args.batch_size}")
+    if args.total_timesteps < args.batch_size:
+        p.error(f"--total-timesteps {args.total_timesteps} is less than one rollout ({args.batch_size} steps)")
+    args.minibatch_size = args.batch_size // args.num_minibatches
+    args.num_iterations = args.total_timesteps // args.batch_size
+    low, high = DEFAULT_AUG_RANGE[args.method]
+    args.aug_low = low if args.aug_low is None else args.aug_low
+    args.aug_high = high if args.aug_high is None else args.aug_high
+    if args.aug_low > args.aug_high:
+        p.error(f"--aug-low {args.aug_low} is above --aug-high {args.aug_high}")
+    try:
+        augmentations.make(args.aug, "vector")
+    except ValueError as e:
+        p.error(str(e))
+    register_envs()
+    if args.env_id not in gym.registry:
+        close = difflib.get_close_matches(args.env_id, list(gym.registry), n=3)
+        hint = f"; did you mean {' or '.join(close)}?" if close else ""
+        p.error(f"unknown environment id '{args.env_id}'{hint}")
+    if args.run_name is None:
+        args.run_name = f"{args.env_id.replace('/', '-')}__{args.exp_name}__{args.method}__{args.seed}__{int(time.time())}"
+    return args
+
+
+# Environments
+
+
+def load_pybullet_minitaur():
+    """pybullet's MinitaurBulletEnv class, without running ``pybullet_envs/__init__``
+    (it reads ``gym.envs.registry.env_specs``, which gym 0.26 removed)."""
+    root = importlib.util.find_spec("pybullet_envs").submodule_search_locations[0]
+    for name, path in (("pybullet_envs", root), ("pybullet_envs.bullet", os.path.join(root, "bullet"))):
+        if name not in sys.modules:
+            package = types.ModuleType(name)
+            package.__path__ = [path]
+            sys.modules[name] = package
+    return importlib.import_module("pybullet_envs.bullet.minitaur_gym_env").MinitaurBulletEnv
+
+
+class MinitaurBulletEnv(gym.Env):
+    """pybullet's Minitaur (old gym API) as a gymnasium env: falling over terminates."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, **kwargs):
+        self._env = load_pybullet_minitaur()(**kwargs)
+        old_obs, old_act = self._env.observation_space, self._env.action_space
+        self.observation_space = gym.spaces.Box(old_obs.low, old_obs.high, dtype=np.float32)
+        self.action_space = gym.spaces.Box(old_act.low, old_act.high, dtype=np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        if seed is not None:
+            self._env.seed(seed)
+        return np.asarray(self._env.reset(), dtype=np.float32), {}
+
+    def step(self, action):
+        obs, reward, done, info = self._env.step(action)
+        return np.asarray(obs, dtype=np.float32), float(reward), bool(done), False, info
+
+    def close(self):
+        self._env.close()
+
+
+def register_envs():
+    """DeepMind Control (shimmy), PyBullet locomotion and Minitaur in gymnasium's registry."""
+    import pybullet_envs_gymnasium  # noqa: F401  (registers HalfCheetahBulletEnv-v0, ...)
+
+    with contextlib.redirect_stderr(io.StringIO()):  # shimmy imports old gym, which prints a notice
+        import shimmy
+
+    gym.register_envs(shimmy)
+    if "MinitaurBulletEnv-v0" not in gym.registry:
+        gym.register("MinitaurBulletEnv-v0", entry_point=MinitaurBulletEnv, max_episode_steps=1000)
+
+
+def make_env(env_id):
+    def thunk():
+        env = gym.make(env_id)
+        if isinstance(env.observation_space, gym.spaces.Dict):  # DeepMind Control
+            env = gym.wrappers.FlattenObservation(env)
+        # Per env, as CleanRL: gymnasium's vector observation wrappers refuse SAME_STEP.
+        env = gym.wrappers.NormalizeObservation(env)
+        return gym.wrappers.TransformObservation(env, lambda obs: np.clip(obs, -10, 10), env.observation_space)
+
+    return thunk
+
+
+def make_vector_env(env_id, num_envs, gamma):
+    """SAME_STEP autoreset: the step that ends an episode returns the next episode's
+    first observation, so every stored step is a real transition."""
+    envs = gym.vector.SyncVectorEnv(
+        [make_env(env_id) for _ in range(num_envs)], autoreset_mode=gym.vector.AutoresetMode.SAME_STEP
+    )
+    if not isinstance(envs.single_action_space, gym.spaces.Box):
+        raise SystemExit(f"ppo_continuous_bae.py: error: {env_id} has no continuous (Box) action space")
+    envs = gym.wrappers.vector.RecordEpisodeStatistics(envs)  # raw returns, before normalisation
+    envs = gym.wrappers.vector.ClipAction(envs)
+    envs = gym.wrappers.vector.NormalizeReward(envs, gamma=gamma)
+    envs = gym.wrappers.vector.ClipReward(envs, -10, 10)
+    return envs
+
+
+# Agent
+
+
+def layer_init(layer, std=np.sqrt(2), bias_const=0.0):
+    nn.init.orthogonal_(layer.weight, std)
+    nn.init.constant_(layer.bias, bias_const)
+    return layer
+
+
+def mlp(in_dim, out_dim, out_std):
+    return nn.Sequential(
+        layer_init(nn.Linear(in_dim, 64)), nn.Tanh(),
+        layer_init(nn.Linear(64, 64)), nn.Tanh(),
+        layer_init(nn.Linear(64, out_dim), std=out_std),
+    )
+
+
+class Agent(nn.Module):
+    """Separate 64-64 tanh MLPs for value and Gaussian mean; state-independent log-std."""
+
+    def __init__(self, obs_dim, act_dim):
+        super().__init__()
+        self.critic = mlp(obs_dim, 1, out_std=1.0)
+        self.actor_mean = mlp(obs_dim, act_dim, out_std=0.01)
+        self.actor_logstd = nn.Parameter(torch.zeros(1, act_dim))
+
+    def get_value(self, x):
+        return self.critic(x).squeeze(-1)
+
+    def get_dist_and_value(self, x):
+        mean = self.actor_mean(x)
+        return Normal(mean, self.actor_logstd.expand_as(mean).exp(), validate_args=False), self.get_value(x)
+
+
+def main(argv=None):
+    args = parse_args(argv)
+    random.seed(args.seed)
+    np.random.seed(args.seed)
+    torch.manual_seed(args.seed)
+    torch.backends.cudnn.deterministic = args.torch_deterministic
+    torch.set_num_threads(args.num_threads)
+    device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
+    aug_generator = torch.Generator(device=device).manual_seed(args.seed)
+    augment = augmentations.make(args.aug, "vector", low=args.aug_low, high=args.aug_high,
+                                 per_sample=args.aug_per_sample, std=args.aug_std)
+
+    run_path = os.path.join(args.run_dir, args.run_name)
+    writer = SummaryWriter(run_path)
+    writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" +
+                    "\n".join(f"|{k}|{v}|" for k, v in sorted(vars(args).items())))
+
+    envs = make_vector_env(args.env_id, args.num_envs, args.gamma)
+    obs_dim = int(np.prod(envs.single_observation_space.shape))
+    act_dim = int(np.prod(envs.single_action_space.shape))
+    envs.single_action_space.seed(args.seed)
+    agent = Agent(obs_dim, act_dim).to(device)
+    optimizer = torch.optim.Adam(agent.parameters(), lr=args.learning_rate, eps=1e-5)
+
+    T, N = args.num_steps, args.num_envs
+    obs = torch.zeros((T, N, obs_dim), device=device)
+    actions = torch.zeros((T, N, act_dim), device=device)
+    logprobs = torch.zeros((T, N), device=device)
+    rewards = torch.zeros((T, N), device=device)
+    dones = torch.zeros((T, N), device=device)
+    values = torch.zeros((T, N), device=device)
+
+    recent_returns = deque(maxlen=20)
+    global_step = 0
+    start_time = time.time()
+    next_obs_np, _ = envs.reset(seed=args.seed)
+    next_obs = torch.as_tensor(next_obs_np, dtype=torch.float32, device=device)
+    next_done = torch.zeros(N, device=device)
+
+    for iteration in range(1, args.num_iterations + 1):
+        lr = args.learning_rate * (1.0 - (iteration - 1.0) / args.num_iterations if args.anneal_lr else 1.0)
+        optimizer.param_groups[0]["lr"] = lr
+
+        # Rollout: no autograd, storage preallocated on the device.
+        with torch.inference_mode():
+            for step in range(T):
+                global_step += N
+                obs[step] = next_obs
+                dones[step] = next_done
+                dist, value = agent.get_dist_and_value(next_obs)
+                action = dist.sample()
+                actions[step] = action
+                logprobs[step] = dist.log_prob(action).sum(-1)
+                values[step] = value
+
+                next_obs_np, reward, terminations, truncations, infos = envs.step(action.cpu().numpy())
+                next_obs = torch.as_tensor(next_obs_np, dtype=torch.float32, device=device)
+                rewards[step] = torch.as_tensor(reward, dtype=torch.float32, device=device)
+                next_done = torch.as_tensor(np.logical_or(terminations, truncations), dtype=torch.float32, device=device)
+                if "episode" in infos:
+                    for i in np.flatnonzero(infos["_episode"]):
+                        recent_returns.append(infos["episode"]["r"][i])
+                        writer.add_scalar("charts/episodic_return", infos["episode"]["r"][i], global_step)
+                        writer.add_scalar("charts/episodic_length", infos["episode"]["l"][i], global_step)
+
+            # Advantages: the only place BAE differs from GAE (Algorithm 1, lines 9-10).
+            next_value = agent.get_value(next_obs)
+            if args.method == "bae":
+                # Values of M augmented copies of every observation, with the
+                # parameters that collected the rollout, in one batched pass.
+                clean = torch.cat((obs, next_obs[None]))  # [T+1, N, D]
+                copies = augment(clean.expand(args.bae_num_augs, -1, -1, -1).reshape(-1, obs_dim), aug_generator)
+                aug_values = agent.get_value(copies).reshape(args.bae_num_augs, T + 1, N)
+                value_sets = torch.cat((torch.cat((values, next_value[None]))[None], aug_values))  # [M+1, T+1, N]
+                mean_values = value_sets[:, :T].mean(0)
+                advantages = bae(rewards, value_sets[:, :T], dones, value_sets[:, T], next_done,
+                                 args.gamma, args.gae_lambda)
+                if args.bae_value_target == "mean":
+                    returns = advantages + mean_values
+                elif args.bae_value_target == "clean":
+                    returns = advantages + values
+                else:
+                    returns = gae(rewards, values, dones, next_value, next_done,
+                                  args.gamma, args.gae_lambda) + mean_values
+                writer.add_scalar("charts/bae_value_gap", (aug_values[:, :T] - values).abs().mean().item(), global_step)
+            else:
+                advantages = gae(rewards, values, dones, next_value, next_done, args.gamma, args.gae_lambda)
+                returns = advantages + values
+
+        b_obs = obs.reshape(-1, obs_dim)
+        b_actions = actions.reshape(-1, act_dim)
+        b_logprobs = logprobs.reshape(-1)
+        b_advantages = advantages.reshape(-1)
+        b_returns = returns.reshape(-1)
+        b_values = values.reshape(-1)
+
+        # PPO update
+        clipfracs = []
+        for epoch in range(args.update_epochs):
+            b_inds = torch.randperm(args.batch_size, device=device)
+            for start in range(0, args.batch_size, args.minibatch_size):
+                mb_inds = b_inds[start:start + args.minibatch_size]
+                mb_obs = b_obs[mb_inds]
+                if args.method == "rad":
+                    mb_obs = augment(mb_obs, aug_generator)
+                dist, newvalue = agent.get_dist_and_value(mb_obs)
+                newlogprob = dist.log_prob(b_actions[mb_inds]).sum(-1)
+                entropy = dist.entropy().sum(-1)
+                logratio = newlogprob - b_logprobs[mb_inds]
+                ratio = logratio.exp()
+
+                with torch.no_grad():
+                    old_approx_kl = (-logratio).mean()
+                    approx_kl = ((ratio - 1) - logratio).mean()
+                    clipfracs.append(((ratio - 1.0).abs() > args.clip_coef).float().mean().item())
+
+                mb_advantages = b_advantages[mb_inds]
+                if args.norm_adv:
+                    mb_advantages = (mb_advantages - mb_advantages.mean()) / (mb_advantages.std() + 1e-8)
+
+                pg_loss1 = -mb_advantages * ratio
+                pg_loss2 = -mb_advantages * torch.clamp(ratio, 1 - args.clip_coef, 1 + args.clip_coef)
+                pg_loss = torch.max(pg_loss1, pg_loss2).mean()
+
+                if args.clip_vloss:
+                    v_loss_unclipped = (newvalue - b_returns[mb_inds]) ** 2
+                    v_clipped = b_values[mb_inds] + torch.clamp(
+                        newvalue - b_values[mb_inds], -args.clip_coef, args.clip_coef)
+                    v_loss_clipped = (v_clipped - b_returns[mb_inds]) ** 2
+                    v_loss = 0.5 * torch.max(v_loss_unclipped, v_loss_clipped).mean()
+                else:
+                    v_loss = 0.5 * ((newvalue - b_returns[mb_inds]) ** 2).mean()
+
+                entropy_loss = entropy.mean()
+                loss = pg_loss - args.ent_coef * entropy_loss + v_loss * args.vf_coef
+
+                if args.method == "drac":
+                    # DrAC: G_pi = -log pi(a'|f(s)), a' ~ pi(.|s); G_V = 0.5 (V(f(s)) - sg V(s))^2.
+                    aug_dist, aug_value = agent.get_dist_and_value(augment(mb_obs, aug_generator))
+                    policy_reg = -aug_dist.log_prob(dist.sample()).sum(-1).mean()
+                    value_reg = 0.5 * ((aug_value - newvalue.detach()) ** 2).mean()
+                    loss = loss + args.drac_coef * (policy_reg + value_reg)
+
+                optimizer.zero_grad()
+                loss.backward()
+                nn.utils.clip_grad_norm_(agent.parameters(), args.max_grad_norm)
+                optimizer.step()
+
+            if args.target_kl is not None and approx_kl > args.target_kl:
+                break
+
+        y_pred, y_true = b_values.cpu().numpy(), b_returns.cpu().numpy()
+        var_y = np.var(y_true)
+        explained_var = np.nan if var_y == 0 else 1 - np.var(y_true - y_pred) / var_y
+
+        sps = int(global_step / (time.time() - start_time))
+        writer.add_scalar("charts/learning_rate", lr, global_step)
+        writer.add_scalar("losses/value_loss", v_loss.item(), global_step)
+        writer.add_scalar("losses/policy_loss", pg_loss.item(), global_step)
+        writer.add_scalar("losses/entropy", entropy_loss.item(), global_step)
+        writer.add_scalar("losses/old_approx_kl", old_approx_kl.item(), global_step)
+        writer.add_scalar("losses/approx_kl", approx_kl.item(), global_step)
+        writer.add_scalar("losses/clipfrac", np.mean(clipfracs), global_step)
+        writer.add_scalar("losses/explained_variance", explained_var, global_step)
+        if args.method == "drac":
+            writer.add_scalar("losses/drac_policy_reg", policy_reg.item(), global_step)
+            writer.add_scalar("losses/drac_value_reg", value_reg.item(), global_step)
+        writer.add_scalar("charts/SPS", sps, global_step)
+        recent_return = f"{np.mean(recent_returns):.1f}" if recent_returns else "n/a"
+        print(f"update {iteration}/{args.num_iterations}  step {global_step}  SPS {sps}  "
+              f"return (last 20 episodes) {recent_return}", flush=True)
+
+    envs.close()
+    writer.close()
+    print(f"TensorBoard logs: {run_path}")
+
+
+if __name__ == "__main__":
+    main()
