@@ -16,6 +16,7 @@ import random
 import sys
 import time
 import types
+import warnings
 from collections import deque
 
 import gymnasium as gym
@@ -133,13 +134,15 @@ def parse_args(argv=None):
 def load_pybullet_minitaur():
     """pybullet's MinitaurBulletEnv class, without running ``pybullet_envs/__init__``
     (it reads ``gym.envs.registry.env_specs``, which gym 0.26 removed)."""
-    root = importlib.util.find_spec("pybullet_envs").submodule_search_locations[0]
-    for name, path in (("pybullet_envs", root), ("pybullet_envs.bullet", os.path.join(root, "bullet"))):
-        if name not in sys.modules:
+    if "pybullet_envs" not in sys.modules:
+        root = importlib.util.find_spec("pybullet_envs").submodule_search_locations[0]
+        for name, path in (("pybullet_envs", root), ("pybullet_envs.bullet", os.path.join(root, "bullet"))):
             package = types.ModuleType(name)
             package.__path__ = [path]
             sys.modules[name] = package
-    return importlib.import_module("pybullet_envs.bullet.minitaur_gym_env").MinitaurBulletEnv
+    with warnings.catch_warnings():  # pkg_resources deprecation, old gym's Box casts
+        warnings.simplefilter("ignore", UserWarning)
+        return importlib.import_module("pybullet_envs.bullet.minitaur_gym_env").MinitaurBulletEnv
 
 
 class MinitaurBulletEnv(gym.Env):
@@ -148,7 +151,9 @@ class MinitaurBulletEnv(gym.Env):
     metadata = {"render_modes": []}
 
     def __init__(self, **kwargs):
-        self._env = load_pybullet_minitaur()(**kwargs)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)
+            self._env = load_pybullet_minitaur()(**kwargs)
         old_obs, old_act = self._env.observation_space, self._env.action_space
         self.observation_space = gym.spaces.Box(old_obs.low, old_obs.high, dtype=np.float32)
         self.action_space = gym.spaces.Box(old_act.low, old_act.high, dtype=np.float32)
@@ -184,11 +189,62 @@ def make_env(env_id):
         env = gym.make(env_id)
         if isinstance(env.observation_space, gym.spaces.Dict):  # DeepMind Control
             env = gym.wrappers.FlattenObservation(env)
-        # Per env, as CleanRL: gymnasium's vector observation wrappers refuse SAME_STEP.
-        env = gym.wrappers.NormalizeObservation(env)
-        return gym.wrappers.TransformObservation(env, lambda obs: np.clip(obs, -10, 10), env.observation_space)
+        return env
 
     return thunk
+
+
+class RunningMeanStd:
+    """Mean and variance of a stream of batches [B, ...] (Chan et al.'s parallel update)."""
+
+    def __init__(self, shape=()):
+        self.mean = np.zeros(shape)
+        self.var = np.ones(shape)
+        self.count = 1e-4
+
+    def update(self, batch):
+        n = len(batch)
+        batch_mean = batch.sum(0) / n
+        batch_var = np.square(batch - batch_mean).sum(0) / n  # np.var's overhead is most of a step
+        delta = batch_mean - self.mean
+        total = self.count + n
+        m2 = self.var * self.count + batch_var * n + np.square(delta) * self.count * n / total
+        self.mean = self.mean + delta * n / total
+        self.var = m2 / total
+        self.count = total
+
+
+class NormalizeObservationReward(gym.vector.VectorWrapper):
+    """Observations and rewards normalised by running statistics shared by all envs, then
+    clipped, as CleanRL's wrapper stack does (rewards by the std of the discounted return).
+
+    One wrapper instead of gymnasium's four: their per-step cost halved our SPS, and
+    gymnasium's vector observation wrappers refuse SAME_STEP autoreset.
+    """
+
+    def __init__(self, env, gamma, clip=10.0, epsilon=1e-8):
+        super().__init__(env)
+        self.gamma, self.clip, self.epsilon = gamma, clip, epsilon
+        self.obs_rms = RunningMeanStd(env.single_observation_space.shape)
+        self.return_rms = RunningMeanStd()
+        self.discounted_return = np.zeros(env.num_envs)
+
+    def normalize_obs(self, obs):
+        self.obs_rms.update(obs)
+        return np.clip((obs - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + self.epsilon), -self.clip, self.clip)
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self.discounted_return[:] = 0
+        return self.normalize_obs(obs), info
+
+    def step(self, actions):
+        obs, reward, terminated, truncated, info = self.env.step(actions)
+        self.discounted_return = self.discounted_return * self.gamma + reward
+        self.return_rms.update(self.discounted_return)
+        self.discounted_return[terminated | truncated] = 0  # SAME_STEP: the next step starts a new episode
+        reward = np.clip(reward / np.sqrt(self.return_rms.var + self.epsilon), -self.clip, self.clip)
+        return self.normalize_obs(obs), reward, terminated, truncated, info
 
 
 def make_vector_env(env_id, num_envs, gamma):
@@ -200,10 +256,7 @@ def make_vector_env(env_id, num_envs, gamma):
     if not isinstance(envs.single_action_space, gym.spaces.Box):
         raise SystemExit(f"ppo_continuous_bae.py: error: {env_id} has no continuous (Box) action space")
     envs = gym.wrappers.vector.RecordEpisodeStatistics(envs)  # raw returns, before normalisation
-    envs = gym.wrappers.vector.ClipAction(envs)
-    envs = gym.wrappers.vector.NormalizeReward(envs, gamma=gamma)
-    envs = gym.wrappers.vector.ClipReward(envs, -10, 10)
-    return envs
+    return NormalizeObservationReward(envs, gamma)
 
 
 # Agent
@@ -235,9 +288,14 @@ class Agent(nn.Module):
     def get_value(self, x):
         return self.critic(x).squeeze(-1)
 
-    def get_dist_and_value(self, x):
+    def get_dist(self, x):
         mean = self.actor_mean(x)
-        return Normal(mean, self.actor_logstd.expand_as(mean).exp(), validate_args=False), self.get_value(x)
+        return Normal(mean, self.actor_logstd.expand_as(mean).exp(), validate_args=False)
+
+    def sample_action(self, x):
+        """The rollout's only network call; log-probs and values come batched after it."""
+        mean = self.actor_mean(x)
+        return mean + self.actor_logstd.exp() * torch.randn_like(mean)
 
 
 def main(argv=None):
@@ -262,58 +320,65 @@ def main(argv=None):
     act_dim = int(np.prod(envs.single_action_space.shape))
     envs.single_action_space.seed(args.seed)
     agent = Agent(obs_dim, act_dim).to(device)
-    optimizer = torch.optim.Adam(agent.parameters(), lr=args.learning_rate, eps=1e-5)
+    optimizer = torch.optim.Adam(agent.parameters(), lr=args.learning_rate, eps=1e-5, fused=True)
 
     T, N = args.num_steps, args.num_envs
     obs = torch.zeros((T, N, obs_dim), device=device)
     actions = torch.zeros((T, N, act_dim), device=device)
-    logprobs = torch.zeros((T, N), device=device)
-    rewards = torch.zeros((T, N), device=device)
-    dones = torch.zeros((T, N), device=device)
-    values = torch.zeros((T, N), device=device)
+    rewards_host = np.zeros((T, N), dtype=np.float32)  # copied to the device once per rollout
+    dones_host = np.zeros((T, N), dtype=np.float32)
+    action_low = torch.as_tensor(envs.single_action_space.low, device=device)
+    action_high = torch.as_tensor(envs.single_action_space.high, device=device)
 
     recent_returns = deque(maxlen=20)
     global_step = 0
     start_time = time.time()
     next_obs_np, _ = envs.reset(seed=args.seed)
     next_obs = torch.as_tensor(next_obs_np, dtype=torch.float32, device=device)
-    next_done = torch.zeros(N, device=device)
+    next_done_host = np.zeros(N, dtype=np.float32)
 
     for iteration in range(1, args.num_iterations + 1):
         lr = args.learning_rate * (1.0 - (iteration - 1.0) / args.num_iterations if args.anneal_lr else 1.0)
         optimizer.param_groups[0]["lr"] = lr
 
-        # Rollout: no autograd, storage preallocated on the device.
         with torch.inference_mode():
+            # Rollout: one actor pass per step, no autograd, storage preallocated.
             for step in range(T):
                 global_step += N
                 obs[step] = next_obs
-                dones[step] = next_done
-                dist, value = agent.get_dist_and_value(next_obs)
-                action = dist.sample()
+                dones_host[step] = next_done_host
+                action = agent.sample_action(next_obs)
                 actions[step] = action
-                logprobs[step] = dist.log_prob(action).sum(-1)
-                values[step] = value
-
-                next_obs_np, reward, terminations, truncations, infos = envs.step(action.cpu().numpy())
+                # The env sees the action clipped to its bounds; PPO learns from the sample.
+                next_obs_np, reward, terminations, truncations, infos = envs.step(
+                    torch.clamp(action, action_low, action_high).cpu().numpy())
                 next_obs = torch.as_tensor(next_obs_np, dtype=torch.float32, device=device)
-                rewards[step] = torch.as_tensor(reward, dtype=torch.float32, device=device)
-                next_done = torch.as_tensor(np.logical_or(terminations, truncations), dtype=torch.float32, device=device)
+                rewards_host[step] = reward
+                next_done_host = np.logical_or(terminations, truncations).astype(np.float32)
                 if "episode" in infos:
                     for i in np.flatnonzero(infos["_episode"]):
                         recent_returns.append(infos["episode"]["r"][i])
                         writer.add_scalar("charts/episodic_return", infos["episode"]["r"][i], global_step)
                         writer.add_scalar("charts/episodic_length", infos["episode"]["l"][i], global_step)
 
-            # Advantages: the only place BAE differs from GAE (Algorithm 1, lines 9-10).
-            next_value = agent.get_value(next_obs)
+            rewards = torch.as_tensor(rewards_host, device=device)
+            dones = torch.as_tensor(dones_host, device=device)
+            next_done = torch.as_tensor(next_done_host, device=device)
+            # Old log-probs and values in one batched pass, with the rollout's parameters.
+            logprobs = agent.get_dist(obs).log_prob(actions).sum(-1)
+            clean = torch.cat((obs, next_obs[None]))  # [T+1, N, D]
             if args.method == "bae":
-                # Values of M augmented copies of every observation, with the
-                # parameters that collected the rollout, in one batched pass.
-                clean = torch.cat((obs, next_obs[None]))  # [T+1, N, D]
+                # Algorithm 1, line 9: M augmented copies of every observation of the rollout,
+                # valued in the same pass as the clean ones. Used nowhere else.
                 copies = augment(clean.expand(args.bae_num_augs, -1, -1, -1).reshape(-1, obs_dim), aug_generator)
-                aug_values = agent.get_value(copies).reshape(args.bae_num_augs, T + 1, N)
-                value_sets = torch.cat((torch.cat((values, next_value[None]))[None], aug_values))  # [M+1, T+1, N]
+                value_sets = agent.get_value(torch.cat((clean.reshape(-1, obs_dim), copies)))
+                value_sets = value_sets.reshape(1 + args.bae_num_augs, T + 1, N)  # [M+1, T+1, N]
+            else:
+                value_sets = agent.get_value(clean)[None]  # [1, T+1, N]
+            values, next_value = value_sets[0, :T], value_sets[0, T]
+
+            # Advantages: the only place BAE differs from GAE (Algorithm 1, line 10).
+            if args.method == "bae":
                 mean_values = value_sets[:, :T].mean(0)
                 advantages = bae(rewards, value_sets[:, :T], dones, value_sets[:, T], next_done,
                                  args.gamma, args.gae_lambda)
@@ -324,7 +389,7 @@ def main(argv=None):
                 else:
                     returns = gae(rewards, values, dones, next_value, next_done,
                                   args.gamma, args.gae_lambda) + mean_values
-                writer.add_scalar("charts/bae_value_gap", (aug_values[:, :T] - values).abs().mean().item(), global_step)
+                writer.add_scalar("charts/bae_value_gap", (value_sets[1:, :T] - values).abs().mean().item(), global_step)
             else:
                 advantages = gae(rewards, values, dones, next_value, next_done, args.gamma, args.gae_lambda)
                 returns = advantages + values
@@ -345,7 +410,8 @@ def main(argv=None):
                 mb_obs = b_obs[mb_inds]
                 if args.method == "rad":
                     mb_obs = augment(mb_obs, aug_generator)
-                dist, newvalue = agent.get_dist_and_value(mb_obs)
+                dist = agent.get_dist(mb_obs)
+                newvalue = agent.get_value(mb_obs)
                 newlogprob = dist.log_prob(b_actions[mb_inds]).sum(-1)
                 entropy = dist.entropy().sum(-1)
                 logratio = newlogprob - b_logprobs[mb_inds]
@@ -378,14 +444,14 @@ def main(argv=None):
 
                 if args.method == "drac":
                     # DrAC: G_pi = -log pi(a'|f(s)), a' ~ pi(.|s); G_V = 0.5 (V(f(s)) - sg V(s))^2.
-                    aug_dist, aug_value = agent.get_dist_and_value(augment(mb_obs, aug_generator))
-                    policy_reg = -aug_dist.log_prob(dist.sample()).sum(-1).mean()
-                    value_reg = 0.5 * ((aug_value - newvalue.detach()) ** 2).mean()
+                    aug_obs = augment(mb_obs, aug_generator)
+                    policy_reg = -agent.get_dist(aug_obs).log_prob(dist.sample()).sum(-1).mean()
+                    value_reg = 0.5 * ((agent.get_value(aug_obs) - newvalue.detach()) ** 2).mean()
                     loss = loss + args.drac_coef * (policy_reg + value_reg)
 
                 optimizer.zero_grad()
                 loss.backward()
-                nn.utils.clip_grad_norm_(agent.parameters(), args.max_grad_norm)
+                nn.utils.clip_grad_norm_(agent.parameters(), args.max_grad_norm, foreach=True)
                 optimizer.step()
 
             if args.target_kl is not None and approx_kl > args.target_kl:
