@@ -1,0 +1,448 @@
+"""PPO with GAE, BAE, RAD or DrAC on Procgen, IMPALA CNN, train on 200 levels / test on all.
+
+One file, in the order it runs: arguments, environments, agent, rollout,
+advantage, update, evaluation, logging. ``--method`` switches the places where
+the methods differ; flags and TensorBoard names match ppo_continuous_bae.py.
+"""
+
+import argparse
+import contextlib
+import io
+import os
+import random
+import time
+from collections import deque
+
+import gymnasium as gym
+import numpy as np
+import torch
+import torch.nn as nn
+from torch.distributions import Categorical
+from torch.utils.tensorboard import SummaryWriter
+
+import augmentations
+from advantage import bae, gae
+
+METHODS = ("gae", "bae", "rad", "drac")
+GAMES = ("bigfish", "bossfight", "caveflyer", "chaser", "climber", "coinrun", "dodgeball", "fruitbot",
+         "heist", "jumper", "leaper", "maze", "miner", "ninja", "plunder", "starpilot")
+MODES = ("easy", "hard", "extreme", "memory", "exploration")
+
+
+class OneLineErrorParser(argparse.ArgumentParser):
+    """Bad input: one error line on stderr and exit status 2."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def parse_args(argv=None):
+    p = OneLineErrorParser(
+        prog="ppo_procgen_bae.py",
+        description=__doc__.splitlines()[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("--env-id", default="starpilot", help=f"Procgen game: {', '.join(GAMES)}")
+    p.add_argument("--distribution-mode", default="easy", choices=MODES, help="Procgen difficulty")
+    p.add_argument("--num-levels", type=int, default=200, help="training levels (0: all)")
+    p.add_argument("--start-level", type=int, default=0, help="first training level")
+    p.add_argument("--method", default="bae", choices=METHODS, help="advantage estimator / augmentation baseline")
+    p.add_argument("--seed", type=int, default=1, help="seed of python, numpy, torch and the environments")
+    p.add_argument("--total-timesteps", type=int, default=25_000_000, help="environment steps to train for")
+    p.add_argument("--num-envs", type=int, default=64, help="parallel training environments")
+    p.add_argument("--num-steps", type=int, default=256, help="steps per environment per rollout")
+    p.add_argument("--num-minibatches", type=int, default=8, help="minibatches per epoch")
+    p.add_argument("--update-epochs", type=int, default=3, help="epochs over each rollout")
+    p.add_argument("--learning-rate", type=float, default=5e-4, help="Adam learning rate")
+    p.add_argument("--anneal-lr", action=argparse.BooleanOptionalAction, default=False,
+                   help="anneal the learning rate linearly to 0")
+    p.add_argument("--gamma", type=float, default=0.999, help="discount factor")
+    p.add_argument("--gae-lambda", type=float, default=0.95, help="lambda of GAE and BAE")
+    p.add_argument("--norm-adv", action=argparse.BooleanOptionalAction, default=True,
+                   help="normalise advantages per minibatch")
+    p.add_argument("--clip-coef", type=float, default=0.2, help="PPO surrogate clipping")
+    p.add_argument("--clip-vloss", action=argparse.BooleanOptionalAction, default=True,
+                   help="clip the value loss as PPO does")
+    p.add_argument("--ent-coef", type=float, default=0.01, help="entropy bonus coefficient")
+    p.add_argument("--vf-coef", type=float, default=0.5, help="value loss coefficient")
+    p.add_argument("--max-grad-norm", type=float, default=0.5, help="gradient clipping norm")
+    p.add_argument("--target-kl", type=float, default=None, help="stop the epochs early past this approximate KL")
+    p.add_argument("--aug", default="cutout_color",
+                   help=f"augmentation for bae/rad/drac: {', '.join(augmentations.names('image'))}")
+    p.add_argument("--bae-num-augs", type=int, default=1, help="BAE: augmented copies M of the rollout (paper: 1)")
+    p.add_argument("--bae-value-target", default="mean", choices=("mean", "clean", "original"),
+                   help="BAE value target: mean = A_BAE + mean_i V_i; clean = A_BAE + V_0; "
+                        "original = A_GAE + mean_i V_i (the authors' released code)")
+    p.add_argument("--bae-chunk", type=int, default=2048,
+                   help="BAE: images per batched value pass after the rollout (bounds peak memory)")
+    p.add_argument("--drac-coef", type=float, default=0.1, help="DrAC: weight of the policy and value regularisers")
+    p.add_argument("--num-eval-envs", type=int, default=64, help="test environments on the full level distribution")
+    p.add_argument("--eval-every", type=int, default=4, help="evaluate on the test environments every N updates")
+    p.add_argument("--eval-steps", type=int, default=256, help="steps per test environment per evaluation")
+    p.add_argument("--eval-greedy", action=argparse.BooleanOptionalAction, default=False,
+                   help="test with the argmax action instead of a sampled one")
+    p.add_argument("--bf16", action=argparse.BooleanOptionalAction, default=False,
+                   help="run the network under bfloat16 autocast (CPU and CUDA)")
+    p.add_argument("--cuda", action=argparse.BooleanOptionalAction, default=True, help="use CUDA when available")
+    p.add_argument("--torch-deterministic", action=argparse.BooleanOptionalAction, default=True,
+                   help="torch.backends.cudnn.deterministic")
+    p.add_argument("--num-threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
+    p.add_argument("--exp-name", default=os.path.basename(__file__)[: -len(".py")], help="experiment name")
+    p.add_argument("--run-dir", default="runs", help="TensorBoard logs go to <run-dir>/<run name>")
+    p.add_argument("--run-name", default=None,
+                   help="run folder name (default: <env>__<exp-name>__<method>__<seed>__<unix time>)")
+    args = p.parse_args(argv)
+
+    if args.env_id not in GAMES:
+        p.error(f"unknown Procgen game '{args.env_id}' (choose from: {', '.join(GAMES)})")
+    positive = ("total_timesteps", "num_envs", "num_steps", "num_minibatches", "update_epochs", "bae_num_augs",
+                "bae_chunk", "num_eval_envs", "eval_every", "eval_steps", "learning_rate")
+    for name in positive:
+        if getattr(args, name) <= 0:
+            p.error(f"--{name.replace('_', '-')} must be positive, got {getattr(args, name)}")
+    if args.num_threads is not None and args.num_threads <= 0:
+        p.error(f"--num-threads must be positive, got {args.num_threads}")
+    if args.num_levels < 0 or args.start_level < 0:
+        p.error("--num-levels and --start-level must not be negative")
+    if not 0 < args.gamma <= 1 or not 0 <= args.gae_lambda <= 1:
+        p.error("--gamma must be in (0, 1] and --gae-lambda in [0, 1]")
+    args.batch_size = args.num_envs * args.num_steps
+    if args.batch_size % args.num_minibatches:
+        p.error(f"--num-minibatches {args.num_minibatches} does not divide the batch "
+                f"num-envs x num-steps = {args.batch_size}")
+    if args.total_timesteps < args.batch_size:
+        p.error(f"--total-timesteps {args.total_timesteps} is less than one rollout ({args.batch_size} steps)")
+    args.minibatch_size = args.batch_size // args.num_minibatches
+    args.num_iterations = args.total_timesteps // args.batch_size
+    try:
+        augmentations.make(args.aug, "image")
+    except ValueError as e:
+        p.error(str(e))
+    if args.run_name is None:
+        args.run_name = f"{args.env_id}__{args.exp_name}__{args.method}__{args.seed}__{int(time.time())}"
+    return args
+
+
+# Environments
+
+
+class ProcgenVectorEnv(gym.vector.VectorEnv):
+    """procgen's native gym3 vector env behind gymnasium's VectorEnv API.
+
+    Procgen resets a finished episode itself: the step that ends it returns the
+    next episode's first frame (SAME_STEP autoreset). Procgen does not expose
+    the final frame, so ``info`` has no ``final_obs``; ``info["level_seed"]``
+    gives each env's current level. Procgen cannot be reset or reseeded after
+    it is built: ``reset()`` returns the current observations.
+    """
+
+    metadata = {"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP}
+
+    def __init__(self, num_envs, env_name, num_levels, start_level, distribution_mode, seed):
+        with contextlib.redirect_stderr(io.StringIO()):  # procgen imports old gym, which prints a notice
+            from procgen import ProcgenGym3Env
+        self.env = ProcgenGym3Env(num=num_envs, env_name=env_name, num_levels=num_levels, start_level=start_level,
+                                  distribution_mode=distribution_mode, rand_seed=seed)
+        self.num_envs = num_envs
+        self.single_observation_space = gym.spaces.Box(0, 255, (64, 64, 3), np.uint8)
+        self.single_action_space = gym.spaces.Discrete(15)
+        self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, num_envs)
+        self.action_space = gym.vector.utils.batch_space(self.single_action_space, num_envs)
+
+    def _info(self):
+        return {"level_seed": np.array([info["level_seed"] for info in self.env.get_info()])}
+
+    def reset(self, *, seed=None, options=None):
+        _, obs, _ = self.env.observe()
+        return obs["rgb"], self._info()
+
+    def step(self, actions):
+        self.env.act(np.asarray(actions, dtype=np.int32))
+        reward, obs, first = self.env.observe()
+        truncated = np.zeros(self.num_envs, dtype=bool)  # procgen's time limits end episodes as terminations
+        return obs["rgb"], reward, first, truncated, self._info()
+
+    def close(self):
+        self.env = None
+
+
+def make_train_envs(args):
+    envs = ProcgenVectorEnv(args.num_envs, args.env_id, args.num_levels, args.start_level,
+                            args.distribution_mode, args.seed)
+    envs = gym.wrappers.vector.RecordEpisodeStatistics(envs)  # raw returns, before normalisation
+    envs = gym.wrappers.vector.NormalizeReward(envs, gamma=args.gamma)
+    return gym.wrappers.vector.ClipReward(envs, -10, 10)
+
+
+def make_test_envs(args):
+    """The full level distribution of the same mode; no reward normalisation."""
+    envs = ProcgenVectorEnv(args.num_eval_envs, args.env_id, 0, 0, args.distribution_mode, args.seed + 10_000)
+    return gym.wrappers.vector.RecordEpisodeStatistics(envs)
+
+
+# Agent: IMPALA CNN (Espeholt et al., 2018), as in the Procgen paper.
+
+
+def layer_init(layer, std=np.sqrt(2), bias_const=0.0):
+    nn.init.orthogonal_(layer.weight, std)
+    nn.init.constant_(layer.bias, bias_const)
+    return layer
+
+
+class ResidualBlock(nn.Module):
+    def __init__(self, channels):
+        super().__init__()
+        self.conv0 = nn.Conv2d(channels, channels, kernel_size=3, padding=1)
+        self.conv1 = nn.Conv2d(channels, channels, kernel_size=3, padding=1)
+
+    def forward(self, x):
+        return x + self.conv1(torch.relu(self.conv0(torch.relu(x))))
+
+
+class ConvSequence(nn.Module):
+    """conv 3x3, max-pool 3x3 stride 2, two residual blocks: halves height and width."""
+
+    def __init__(self, in_channels, out_channels):
+        super().__init__()
+        self.conv = nn.Conv2d(in_channels, out_channels, kernel_size=3, padding=1)
+        self.pool = nn.MaxPool2d(kernel_size=3, stride=2, padding=1)
+        self.res0 = ResidualBlock(out_channels)
+        self.res1 = ResidualBlock(out_channels)
+
+    def forward(self, x):
+        return self.res1(self.res0(self.pool(self.conv(x))))
+
+
+class Agent(nn.Module):
+    """IMPALA CNN (channels 16, 32, 32; 256 hidden units) with policy and value heads."""
+
+    def __init__(self, num_actions, channels=(16, 32, 32)):
+        super().__init__()
+        layers, in_channels = [], 3
+        for out_channels in channels:
+            layers.append(ConvSequence(in_channels, out_channels))
+            in_channels = out_channels
+        side = 64 // 2 ** len(channels)
+        self.network = nn.Sequential(*layers, nn.Flatten(), nn.ReLU(),
+                                     nn.Linear(in_channels * side * side, 256), nn.ReLU())
+        self.actor = layer_init(nn.Linear(256, num_actions), std=0.01)
+        self.critic = layer_init(nn.Linear(256, 1), std=1.0)
+
+    def forward(self, images):
+        """uint8 images [B, 64, 64, 3] -> (logits [B, A], values [B]), both float32.
+
+        The NHWC images are viewed as NCHW, which is channels_last memory."""
+        hidden = self.network(images.permute(0, 3, 1, 2).float() / 255.0)
+        return self.actor(hidden).float(), self.critic(hidden).squeeze(-1).float()
+
+
+def main(argv=None):
+    args = parse_args(argv)
+    random.seed(args.seed)
+    np.random.seed(args.seed)
+    torch.manual_seed(args.seed)
+    torch.backends.cudnn.deterministic = args.torch_deterministic
+    if args.num_threads is not None:
+        torch.set_num_threads(args.num_threads)
+    device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
+    autocast = lambda: torch.autocast(device.type, dtype=torch.bfloat16, enabled=args.bf16)  # noqa: E731
+    aug_generator = torch.Generator(device=device).manual_seed(args.seed)
+    augment = augmentations.make(args.aug, "image")
+
+    run_path = os.path.join(args.run_dir, args.run_name)
+    writer = SummaryWriter(run_path)
+    writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" +
+                    "\n".join(f"|{k}|{v}|" for k, v in sorted(vars(args).items())))
+
+    envs = make_train_envs(args)
+    test_envs = make_test_envs(args)
+    agent = Agent(envs.single_action_space.n).to(device, memory_format=torch.channels_last)
+    optimizer = torch.optim.Adam(agent.parameters(), lr=args.learning_rate, eps=1e-5)
+
+    T, N = args.num_steps, args.num_envs
+    obs = torch.zeros((T, N, 64, 64, 3), dtype=torch.uint8, device=device)  # uint8, scaled inside the model
+    actions = torch.zeros((T, N), dtype=torch.long, device=device)
+    logprobs = torch.zeros((T, N), device=device)
+    values = torch.zeros((T, N), device=device)
+    rewards_host = np.zeros((T, N), dtype=np.float32)  # copied to the device once per rollout
+    dones_host = np.zeros((T, N), dtype=np.float32)
+
+    recent_returns = deque(maxlen=100)
+    global_step = 0
+    start_time = time.time()
+    next_obs_np, _ = envs.reset()
+    next_obs = torch.as_tensor(next_obs_np, device=device)
+    next_done_host = np.zeros(N, dtype=np.float32)
+    test_obs = torch.as_tensor(test_envs.reset()[0], device=device)
+
+    for iteration in range(1, args.num_iterations + 1):
+        lr = args.learning_rate * (1.0 - (iteration - 1.0) / args.num_iterations if args.anneal_lr else 1.0)
+        optimizer.param_groups[0]["lr"] = lr
+
+        with torch.inference_mode():
+            # Rollout: only observations and actions cross between host and device per step.
+            for step in range(T):
+                global_step += N
+                obs[step] = next_obs
+                dones_host[step] = next_done_host
+                with autocast():
+                    logits, value = agent(next_obs)
+                dist = Categorical(logits=logits)
+                action = dist.sample()
+                actions[step] = action
+                logprobs[step] = dist.log_prob(action)
+                values[step] = value
+
+                next_obs_np, reward, terminations, truncations, infos = envs.step(action.cpu().numpy())
+                next_obs = torch.as_tensor(next_obs_np, device=device)
+                rewards_host[step] = reward
+                next_done_host = np.logical_or(terminations, truncations).astype(np.float32)
+                if "episode" in infos:
+                    for i in np.flatnonzero(infos["_episode"]):
+                        recent_returns.append(infos["episode"]["r"][i])
+                        writer.add_scalar("charts/episodic_return", infos["episode"]["r"][i], global_step)
+                        writer.add_scalar("charts/episodic_length", infos["episode"]["l"][i], global_step)
+
+            rewards = torch.as_tensor(rewards_host, device=device)
+            dones = torch.as_tensor(dones_host, device=device)
+            next_done = torch.as_tensor(next_done_host, device=device)
+            with autocast():
+                next_value = agent(next_obs)[1]
+
+            # Advantages: the only place BAE differs from GAE (Algorithm 1, lines 9-10).
+            if args.method == "bae":
+                # M augmented copies of every observation of the rollout, valued in chunks
+                # of --bae-chunk images with the rollout's parameters. Used nowhere else.
+                clean = torch.cat((obs, next_obs[None])).reshape(-1, 64, 64, 3)  # [(T+1) N, ...]
+                aug_values = torch.zeros((args.bae_num_augs, clean.shape[0]), device=device)
+                for m in range(args.bae_num_augs):
+                    for start in range(0, clean.shape[0], args.bae_chunk):
+                        chunk = augment(clean[start:start + args.bae_chunk], aug_generator)
+                        with autocast():
+                            aug_values[m, start:start + args.bae_chunk] = agent(chunk)[1]
+                aug_values = aug_values.reshape(args.bae_num_augs, T + 1, N)
+                value_sets = torch.cat((torch.cat((values, next_value[None]))[None], aug_values))  # [M+1, T+1, N]
+                mean_values = value_sets[:, :T].mean(0)
+                advantages = bae(rewards, value_sets[:, :T], dones, value_sets[:, T], next_done,
+                                 args.gamma, args.gae_lambda)
+                if args.bae_value_target == "mean":
+                    returns = advantages + mean_values
+                elif args.bae_value_target == "clean":
+                    returns = advantages + values
+                else:
+                    returns = gae(rewards, values, dones, next_value, next_done,
+                                  args.gamma, args.gae_lambda) + mean_values
+                writer.add_scalar("charts/bae_value_gap", (aug_values[:, :T] - values).abs().mean().item(), global_step)
+            else:
+                advantages = gae(rewards, values, dones, next_value, next_done, args.gamma, args.gae_lambda)
+                returns = advantages + values
+
+        b_obs = obs.reshape(-1, 64, 64, 3)
+        b_actions = actions.reshape(-1)
+        b_logprobs = logprobs.reshape(-1)
+        b_advantages = advantages.reshape(-1)
+        b_returns = returns.reshape(-1)
+        b_values = values.reshape(-1)
+
+        # PPO update
+        clipfracs = []
+        for epoch in range(args.update_epochs):
+            b_inds = torch.randperm(args.batch_size, device=device)
+            for start in range(0, args.batch_size, args.minibatch_size):
+                mb_inds = b_inds[start:start + args.minibatch_size]
+                mb_obs = b_obs[mb_inds]
+                if args.method == "rad":
+                    mb_obs = augment(mb_obs, aug_generator)
+                with autocast():
+                    logits, newvalue = agent(mb_obs)
+                dist = Categorical(logits=logits)
+                newlogprob = dist.log_prob(b_actions[mb_inds])
+                entropy = dist.entropy()
+                logratio = newlogprob - b_logprobs[mb_inds]
+                ratio = logratio.exp()
+
+                with torch.no_grad():
+                    old_approx_kl = (-logratio).mean()
+                    approx_kl = ((ratio - 1) - logratio).mean()
+                    clipfracs.append(((ratio - 1.0).abs() > args.clip_coef).float().mean().item())
+
+                mb_advantages = b_advantages[mb_inds]
+                if args.norm_adv:
+                    mb_advantages = (mb_advantages - mb_advantages.mean()) / (mb_advantages.std() + 1e-8)
+
+                pg_loss1 = -mb_advantages * ratio
+                pg_loss2 = -mb_advantages * torch.clamp(ratio, 1 - args.clip_coef, 1 + args.clip_coef)
+                pg_loss = torch.max(pg_loss1, pg_loss2).mean()
+
+                if args.clip_vloss:
+                    v_loss_unclipped = (newvalue - b_returns[mb_inds]) ** 2
+                    v_clipped = b_values[mb_inds] + torch.clamp(
+                        newvalue - b_values[mb_inds], -args.clip_coef, args.clip_coef)
+                    v_loss_clipped = (v_clipped - b_returns[mb_inds]) ** 2
+                    v_loss = 0.5 * torch.max(v_loss_unclipped, v_loss_clipped).mean()
+                else:
+                    v_loss = 0.5 * ((newvalue - b_returns[mb_inds]) ** 2).mean()
+
+                entropy_loss = entropy.mean()
+                loss = pg_loss - args.ent_coef * entropy_loss + v_loss * args.vf_coef
+
+                if args.method == "drac":
+                    # DrAC: G_pi = -log pi(a'|f(s)), a' ~ pi(.|s); G_V = 0.5 (V(f(s)) - sg V(s))^2.
+                    # The clean pass is the PPO loss's own (logits, newvalue).
+                    with autocast():
+                        aug_logits, aug_value = agent(augment(mb_obs, aug_generator))
+                    policy_reg = -Categorical(logits=aug_logits).log_prob(dist.sample()).mean()
+                    value_reg = 0.5 * ((aug_value - newvalue.detach()) ** 2).mean()
+                    loss = loss + args.drac_coef * (policy_reg + value_reg)
+
+                optimizer.zero_grad()
+                loss.backward()
+                nn.utils.clip_grad_norm_(agent.parameters(), args.max_grad_norm)
+                optimizer.step()
+
+            if args.target_kl is not None and approx_kl > args.target_kl:
+                break
+
+        # Generalisation: the test envs keep their episodes going between evaluations.
+        if iteration % args.eval_every == 0 or iteration == args.num_iterations:
+            with torch.inference_mode():
+                for _ in range(args.eval_steps):
+                    with autocast():
+                        logits = agent(test_obs)[0]
+                    test_action = logits.argmax(-1) if args.eval_greedy else Categorical(logits=logits).sample()
+                    test_obs_np, _, _, _, test_infos = test_envs.step(test_action.cpu().numpy())
+                    test_obs = torch.as_tensor(test_obs_np, device=device)
+                    if "episode" in test_infos:
+                        for i in np.flatnonzero(test_infos["_episode"]):
+                            writer.add_scalar("charts/test_episodic_return", test_infos["episode"]["r"][i], global_step)
+                            writer.add_scalar("charts/test_episodic_length", test_infos["episode"]["l"][i], global_step)
+
+        y_pred, y_true = b_values.cpu().numpy(), b_returns.cpu().numpy()
+        var_y = np.var(y_true)
+        explained_var = np.nan if var_y == 0 else 1 - np.var(y_true - y_pred) / var_y
+
+        sps = int(global_step / (time.time() - start_time))
+        writer.add_scalar("charts/learning_rate", lr, global_step)
+        writer.add_scalar("losses/value_loss", v_loss.item(), global_step)
+        writer.add_scalar("losses/policy_loss", pg_loss.item(), global_step)
+        writer.add_scalar("losses/entropy", entropy_loss.item(), global_step)
+        writer.add_scalar("losses/old_approx_kl", old_approx_kl.item(), global_step)
+        writer.add_scalar("losses/approx_kl", approx_kl.item(), global_step)
+        writer.add_scalar("losses/clipfrac", np.mean(clipfracs), global_step)
+        writer.add_scalar("losses/explained_variance", explained_var, global_step)
+        if args.method == "drac":
+            writer.add_scalar("losses/drac_policy_reg", policy_reg.item(), global_step)
+            writer.add_scalar("losses/drac_value_reg", value_reg.item(), global_step)
+        writer.add_scalar("charts/SPS", sps, global_step)
+        recent_return = f"{np.mean(recent_returns):.2f}" if recent_returns else "n/a"
+        print(f"update {iteration}/{args.num_iterations}  step {global_step}  SPS {sps}  "
+              f"return (last 100 episodes) {recent_return}", flush=True)
+
+    envs.close()
+    test_envs.close()
+    writer.close()
+    print(f"TensorBoard logs: {run_path}")
+
+
+if __name__ == "__main__":
+    main()
