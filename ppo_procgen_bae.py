@@ -75,6 +75,9 @@ def parse_args(argv=None):
                         "original = A_GAE + mean_i V_i (the authors' released code)")
     p.add_argument("--bae-chunk", type=int, default=2048,
                    help="BAE: images per batched value pass after the rollout (bounds peak memory)")
+    p.add_argument("--update-chunk", type=int, default=None,
+                   help="images per forward/backward pass in the update; gradients accumulate over the "
+                        "minibatch (default: the whole minibatch; smaller bounds peak memory)")
     p.add_argument("--drac-coef", type=float, default=0.1, help="DrAC: weight of the policy and value regularisers")
     p.add_argument("--num-eval-envs", type=int, default=64, help="test environments on the full level distribution")
     p.add_argument("--eval-every", type=int, default=4, help="evaluate on the test environments every N updates")
@@ -113,6 +116,10 @@ def parse_args(argv=None):
     if args.total_timesteps < args.batch_size:
         p.error(f"--total-timesteps {args.total_timesteps} is less than one rollout ({args.batch_size} steps)")
     args.minibatch_size = args.batch_size // args.num_minibatches
+    if args.update_chunk is None:
+        args.update_chunk = args.minibatch_size
+    elif args.update_chunk <= 0:
+        p.error(f"--update-chunk must be positive, got {args.update_chunk}")
     args.num_iterations = args.total_timesteps // args.batch_size
     try:
         augmentations.make(args.aug, "image")
@@ -260,7 +267,8 @@ def main(argv=None):
     optimizer = torch.optim.Adam(agent.parameters(), lr=args.learning_rate, eps=1e-5)
 
     T, N = args.num_steps, args.num_envs
-    obs = torch.zeros((T, N, 64, 64, 3), dtype=torch.uint8, device=device)  # uint8, scaled inside the model
+    # uint8, scaled inside the model; slot T holds the observation after the rollout.
+    obs = torch.zeros((T + 1, N, 64, 64, 3), dtype=torch.uint8, device=device)
     actions = torch.zeros((T, N), dtype=torch.long, device=device)
     logprobs = torch.zeros((T, N), device=device)
     values = torch.zeros((T, N), device=device)
@@ -313,7 +321,8 @@ def main(argv=None):
             if args.method == "bae":
                 # M augmented copies of every observation of the rollout, valued in chunks
                 # of --bae-chunk images with the rollout's parameters. Used nowhere else.
-                clean = torch.cat((obs, next_obs[None])).reshape(-1, 64, 64, 3)  # [(T+1) N, ...]
+                obs[T] = next_obs
+                clean = obs.reshape(-1, 64, 64, 3)  # [(T+1) N, 64, 64, 3], a view
                 aug_values = torch.zeros((args.bae_num_augs, clean.shape[0]), device=device)
                 for m in range(args.bae_num_augs):
                     for start in range(0, clean.shape[0], args.bae_chunk):
@@ -337,7 +346,7 @@ def main(argv=None):
                 advantages = gae(rewards, values, dones, next_value, next_done, args.gamma, args.gae_lambda)
                 returns = advantages + values
 
-        b_obs = obs.reshape(-1, 64, 64, 3)
+        b_obs = obs[:T].reshape(-1, 64, 64, 3)
         b_actions = actions.reshape(-1)
         b_logprobs = logprobs.reshape(-1)
         b_advantages = advantages.reshape(-1)
@@ -350,53 +359,57 @@ def main(argv=None):
             b_inds = torch.randperm(args.batch_size, device=device)
             for start in range(0, args.batch_size, args.minibatch_size):
                 mb_inds = b_inds[start:start + args.minibatch_size]
-                mb_obs = b_obs[mb_inds]
-                if args.method == "rad":
-                    mb_obs = augment(mb_obs, aug_generator)
-                with autocast():
-                    logits, newvalue = agent(mb_obs)
-                dist = Categorical(logits=logits)
-                newlogprob = dist.log_prob(b_actions[mb_inds])
-                entropy = dist.entropy()
-                logratio = newlogprob - b_logprobs[mb_inds]
-                ratio = logratio.exp()
-
-                with torch.no_grad():
-                    old_approx_kl = (-logratio).mean()
-                    approx_kl = ((ratio - 1) - logratio).mean()
-                    clipfracs.append(((ratio - 1.0).abs() > args.clip_coef).float().mean().item())
-
                 mb_advantages = b_advantages[mb_inds]
-                if args.norm_adv:
+                if args.norm_adv:  # over the whole minibatch, whatever --update-chunk
                     mb_advantages = (mb_advantages - mb_advantages.mean()) / (mb_advantages.std() + 1e-8)
-
-                pg_loss1 = -mb_advantages * ratio
-                pg_loss2 = -mb_advantages * torch.clamp(ratio, 1 - args.clip_coef, 1 + args.clip_coef)
-                pg_loss = torch.max(pg_loss1, pg_loss2).mean()
-
-                if args.clip_vloss:
-                    v_loss_unclipped = (newvalue - b_returns[mb_inds]) ** 2
-                    v_clipped = b_values[mb_inds] + torch.clamp(
-                        newvalue - b_values[mb_inds], -args.clip_coef, args.clip_coef)
-                    v_loss_clipped = (v_clipped - b_returns[mb_inds]) ** 2
-                    v_loss = 0.5 * torch.max(v_loss_unclipped, v_loss_clipped).mean()
-                else:
-                    v_loss = 0.5 * ((newvalue - b_returns[mb_inds]) ** 2).mean()
-
-                entropy_loss = entropy.mean()
-                loss = pg_loss - args.ent_coef * entropy_loss + v_loss * args.vf_coef
-
-                if args.method == "drac":
-                    # DrAC: G_pi = -log pi(a'|f(s)), a' ~ pi(.|s); G_V = 0.5 (V(f(s)) - sg V(s))^2.
-                    # The clean pass is the PPO loss's own (logits, newvalue).
-                    with autocast():
-                        aug_logits, aug_value = agent(augment(mb_obs, aug_generator))
-                    policy_reg = -Categorical(logits=aug_logits).log_prob(dist.sample()).mean()
-                    value_reg = 0.5 * ((aug_value - newvalue.detach()) ** 2).mean()
-                    loss = loss + args.drac_coef * (policy_reg + value_reg)
-
                 optimizer.zero_grad()
-                loss.backward()
+                # Gradients accumulate over chunks of --update-chunk images: the minibatch's
+                # gradient, with peak memory bounded by the chunk.
+                for chunk in range(0, args.minibatch_size, args.update_chunk):
+                    inds = mb_inds[chunk:chunk + args.update_chunk]
+                    chunk_advantages = mb_advantages[chunk:chunk + args.update_chunk]
+                    chunk_obs = b_obs[inds]
+                    if args.method == "rad":
+                        chunk_obs = augment(chunk_obs, aug_generator)
+                    with autocast():
+                        logits, newvalue = agent(chunk_obs)
+                    dist = Categorical(logits=logits)
+                    newlogprob = dist.log_prob(b_actions[inds])
+                    entropy = dist.entropy()
+                    logratio = newlogprob - b_logprobs[inds]
+                    ratio = logratio.exp()
+
+                    with torch.no_grad():
+                        old_approx_kl = (-logratio).mean()
+                        approx_kl = ((ratio - 1) - logratio).mean()
+                        clipfracs.append(((ratio - 1.0).abs() > args.clip_coef).float().mean().item())
+
+                    pg_loss1 = -chunk_advantages * ratio
+                    pg_loss2 = -chunk_advantages * torch.clamp(ratio, 1 - args.clip_coef, 1 + args.clip_coef)
+                    pg_loss = torch.max(pg_loss1, pg_loss2).mean()
+
+                    if args.clip_vloss:
+                        v_loss_unclipped = (newvalue - b_returns[inds]) ** 2
+                        v_clipped = b_values[inds] + torch.clamp(
+                            newvalue - b_values[inds], -args.clip_coef, args.clip_coef)
+                        v_loss_clipped = (v_clipped - b_returns[inds]) ** 2
+                        v_loss = 0.5 * torch.max(v_loss_unclipped, v_loss_clipped).mean()
+                    else:
+                        v_loss = 0.5 * ((newvalue - b_returns[inds]) ** 2).mean()
+
+                    entropy_loss = entropy.mean()
+                    loss = pg_loss - args.ent_coef * entropy_loss + v_loss * args.vf_coef
+
+                    if args.method == "drac":
+                        # DrAC: G_pi = -log pi(a'|f(s)), a' ~ pi(.|s); G_V = 0.5 (V(f(s)) - sg V(s))^2.
+                        # The clean pass is the PPO loss's own (logits, newvalue).
+                        with autocast():
+                            aug_logits, aug_value = agent(augment(chunk_obs, aug_generator))
+                        policy_reg = -Categorical(logits=aug_logits).log_prob(dist.sample()).mean()
+                        value_reg = 0.5 * ((aug_value - newvalue.detach()) ** 2).mean()
+                        loss = loss + args.drac_coef * (policy_reg + value_reg)
+
+                    (loss * len(inds) / args.minibatch_size).backward()
                 nn.utils.clip_grad_norm_(agent.parameters(), args.max_grad_norm)
                 optimizer.step()
 

@@ -1,0 +1,69 @@
+"""SPS and peak memory of ppo_procgen_bae.py per method, float32 and bf16, side by side.
+
+    python scripts/bench_procgen.py [--updates 1] [--methods gae bae rad drac] [-- extra flags]
+
+Runs each (method, precision) in a fresh process at the paper's rollout shape
+(64 envs x 256 steps, 8 minibatches, 3 epochs) for --updates updates and reports
+the final SPS, peak resident memory, and ratios to gae at the same precision and
+of bf16 to float32. Targets on CPU: bae >= 0.85x gae, rad >= 0.95x gae,
+bf16 >= 1.6x float32, peak memory <= 2 GB.
+"""
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def child(flags):
+    """Run one training in this process, then print its SPS and peak RSS as JSON."""
+    sys.path.insert(0, ROOT)
+    sys.path.insert(0, os.path.join(ROOT, "tests"))
+    import ppo_procgen_bae
+    from conftest import read_scalars
+
+    run_dir = tempfile.mkdtemp()
+    ppo_procgen_bae.main([*flags, "--run-dir", run_dir, "--run-name", "bench"])
+    sps = read_scalars(os.path.join(run_dir, "bench"))["charts/SPS"][-1][1]
+    peak_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20  # KiB on Linux
+    print("RESULT " + json.dumps({"sps": sps, "peak_gb": peak_gb}))
+
+
+def main():
+    if sys.argv[1:2] == ["--child"]:
+        return child(sys.argv[2:])
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--updates", type=int, default=1)
+    p.add_argument("--methods", nargs="+", default=["gae", "bae", "rad", "drac"])
+    p.add_argument("--precisions", nargs="+", default=["float32", "bf16"])
+    args, extra = p.parse_known_args()
+    extra = [f for f in extra if f != "--"]
+    batch = 64 * 256
+    results = {}
+    for precision in args.precisions:
+        for method in args.methods:
+            flags = ["--method", method, "--total-timesteps", str(batch * args.updates),
+                     "--eval-steps", "1", "--bf16" if precision == "bf16" else "--no-bf16", *extra]
+            out = subprocess.run([sys.executable, __file__, "--child", *flags], check=True,
+                                 capture_output=True, text=True).stdout
+            results[method, precision] = json.loads(out.rsplit("RESULT ", 1)[1])
+            r = results[method, precision]
+            print(f"{method:5s} {precision:8s} {r['sps']:7.0f} SPS  peak {r['peak_gb']:.2f} GB", flush=True)
+    print("\nratios (same precision, to gae; bf16 to float32, same method)")
+    for precision in args.precisions:
+        for method in args.methods:
+            line = f"  {method:5s} {precision:8s}"
+            if "gae" in args.methods:
+                line += f"  {results[method, precision]['sps'] / results['gae', precision]['sps']:5.2f}x gae"
+            if precision == "bf16" and "float32" in args.precisions:
+                line += f"  {results[method, 'bf16']['sps'] / results[method, 'float32']['sps']:5.2f}x float32"
+            print(line)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,128 @@
+"""ppo_procgen_bae.py: the gymnasium adapter, the level protocol and tiny training runs."""
+
+import math
+import os
+
+import numpy as np
+import pytest
+
+import ppo_procgen_bae
+from conftest import read_scalars
+
+TINY = ["--num-envs", "4", "--num-steps", "32", "--num-minibatches", "2", "--update-epochs", "1",
+        "--total-timesteps", "512", "--num-eval-envs", "4", "--eval-every", "2", "--eval-steps", "100"]
+
+
+@pytest.mark.parametrize("method", ppo_procgen_bae.METHODS)
+def test_every_method_trains_and_logs_train_and_test_scalars(tmp_path, method):
+    ppo_procgen_bae.main([*TINY, "--env-id", "starpilot", "--method", method, "--seed", "2",
+                          "--run-dir", str(tmp_path), "--run-name", "run"])
+    scalars = read_scalars(os.path.join(tmp_path, "run"))
+    tags = ["losses/value_loss", "losses/policy_loss", "losses/entropy", "losses/approx_kl", "losses/clipfrac",
+            "losses/explained_variance", "charts/SPS", "charts/learning_rate"]
+    tags += {"bae": ["charts/bae_value_gap"], "drac": ["losses/drac_policy_reg", "losses/drac_value_reg"]}.get(method, [])
+    for tag in tags:
+        assert [step for step, _ in scalars[tag]] == [128, 256, 384, 512], tag
+        assert all(math.isfinite(v) for _, v in scalars[tag]), tag
+    for tag in ["charts/episodic_return", "charts/test_episodic_return", "charts/test_episodic_length"]:
+        assert scalars[tag] and all(math.isfinite(v) for _, v in scalars[tag]), tag
+
+
+def parsed(*flags):
+    return ppo_procgen_bae.parse_args(["--env-id", "miner", "--num-envs", "8", "--num-eval-envs", "8", *flags])
+
+
+def test_training_uses_levels_0_to_200_and_testing_the_full_distribution():
+    args = parsed()
+    train_seeds, test_seeds = set(), set()
+    for make, seen in ((ppo_procgen_bae.make_train_envs, train_seeds), (ppo_procgen_bae.make_test_envs, test_seeds)):
+        envs = make(args)
+        _, info = envs.reset()
+        seen.update(info["level_seed"])
+        rng = np.random.default_rng(0)
+        for _ in range(600):
+            _, _, _, _, info = envs.step(rng.integers(0, 15, size=8))
+            seen.update(info["level_seed"])
+        envs.close()
+    assert len(train_seeds) > 8 and min(train_seeds) >= 0 and max(train_seeds) < 200
+    assert len(test_seeds) > 8 and sum(s >= 200 for s in test_seeds) >= len(test_seeds) - 1
+
+
+def test_logged_return_is_the_sum_of_that_episodes_raw_rewards(monkeypatch):
+    raw = []
+    step = ppo_procgen_bae.ProcgenVectorEnv.step
+
+    def recording_step(self, actions):
+        out = step(self, actions)
+        raw.append((out[1].copy(), out[2].copy()))
+        return out
+
+    monkeypatch.setattr(ppo_procgen_bae.ProcgenVectorEnv, "step", recording_step)
+    envs = ppo_procgen_bae.make_train_envs(parsed("--env-id", "starpilot"))
+    envs.reset()
+    running, checked = np.zeros(8), 0
+    rng = np.random.default_rng(1)
+    for _ in range(400):
+        _, reward, terminated, truncated, info = envs.step(rng.integers(0, 15, size=8))
+        raw_reward, raw_done = raw[-1]
+        running += raw_reward
+        assert np.array_equal(terminated | truncated, raw_done)
+        if "episode" in info:
+            for i in np.flatnonzero(info["_episode"]):
+                assert info["episode"]["r"][i] == pytest.approx(running[i], abs=1e-4)
+                checked += 1
+        running[raw_done] = 0  # SAME_STEP: the next step belongs to the new episode
+        assert np.all(np.abs(reward) <= 10)  # normalised and clipped for learning
+    envs.close()
+    assert checked > 5
+
+
+def test_observations_are_uint8_nhwc_and_model_takes_them():
+    envs = ppo_procgen_bae.make_train_envs(parsed())
+    obs, _ = envs.reset()
+    assert obs.shape == (8, 64, 64, 3) and obs.dtype == np.uint8
+    import torch
+
+    agent = ppo_procgen_bae.Agent(15).to(memory_format=torch.channels_last)
+    logits, values = agent(torch.as_tensor(obs))
+    assert logits.shape == (8, 15) and values.shape == (8,) and logits.dtype == torch.float32
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        logits_bf16, _ = agent(torch.as_tensor(obs))
+    assert logits_bf16.dtype == torch.float32
+    torch.testing.assert_close(logits_bf16, logits, atol=0.05, rtol=0.05)
+    envs.close()
+
+
+@pytest.mark.parametrize("flags,message", [
+    (["--env-id", "starpilott"], "unknown Procgen game 'starpilott'"),
+    (["--aug", "amplitude_scale"], "augmentation 'amplitude_scale' is for vector observations"),
+    (["--num-envs", "0"], "--num-envs must be positive"),
+    (["--bae-chunk", "-1"], "--bae-chunk must be positive"),
+    (["--eval-steps", "0"], "--eval-steps must be positive"),
+    (["--update-chunk", "0"], "--update-chunk must be positive"),
+    (["--num-levels", "-5"], "must not be negative"),
+    (["--num-minibatches", "7"], "does not divide the batch"),
+    (["--distribution-mode", "medium"], "invalid choice: 'medium'"),
+])
+def test_bad_input_one_error_line_exit_2_before_any_env(flags, message, monkeypatch, capsys):
+    def no_env(*args, **kwargs):
+        raise AssertionError("an environment was built")
+
+    monkeypatch.setattr(ppo_procgen_bae, "make_train_envs", no_env)
+    monkeypatch.setattr(ppo_procgen_bae, "make_test_envs", no_env)
+    with pytest.raises(SystemExit) as exit_info:
+        ppo_procgen_bae.main(flags)
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0], err
+
+
+def test_update_chunks_accumulate_the_same_gradient(tmp_path):
+    """Chunked and whole-minibatch updates train the same network (up to float rounding):
+    the second rollout, collected after one update, is valued alike. (Adam is blind to the
+    gradient's scale, so this checks which samples and advantages each chunk uses.)"""
+    flags = [*TINY, "--total-timesteps", "256", "--method", "gae", "--seed", "5", "--run-dir", str(tmp_path)]
+    ppo_procgen_bae.main([*flags, "--run-name", "whole"])
+    ppo_procgen_bae.main([*flags, "--run-name", "chunked", "--update-chunk", "24"])
+    whole, chunked = (read_scalars(os.path.join(tmp_path, name)) for name in ("whole", "chunked"))
+    assert whole["losses/explained_variance"][1][1] == pytest.approx(chunked["losses/explained_variance"][1][1], rel=1e-3)
