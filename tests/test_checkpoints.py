@@ -1,0 +1,149 @@
+"""ppo_continuous_bae.py: checkpoints, resume, signals, non-finite stops, evaluation."""
+
+import glob
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import ppo_continuous_bae
+from conftest import ROOT, read_scalars
+
+ENV = ["--env-id", "dm_control/cartpole-three_poles-v0"]
+TINY = ["--num-steps", "64", "--num-minibatches", "2", "--update-epochs", "1"]
+
+
+def command(run_dir, total, *flags):
+    return [sys.executable, os.path.join(ROOT, "ppo_continuous_bae.py"), *ENV, *TINY, "--total-timesteps", str(total),
+            "--run-dir", str(run_dir), "--run-name", "run", "--checkpoint-every", "1", *flags]
+
+
+def checkpoints(run_dir):
+    return sorted(glob.glob(os.path.join(run_dir, "run", "checkpoints", "update_*.pt")))
+
+
+def start_and_wait_for_checkpoint(cmd, run_dir, update):
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    target = os.path.join(run_dir, "run", "checkpoints", f"update_{update:06d}.pt")
+    deadline = time.time() + 120
+    while not os.path.exists(target):
+        assert proc.poll() is None, proc.communicate()
+        assert time.time() < deadline
+        time.sleep(0.05)
+    return proc
+
+
+def logged_steps(run_dir, tag="losses/value_loss"):
+    return [step for step, _ in read_scalars(os.path.join(run_dir, "run"))[tag]]
+
+
+def test_sigkill_mid_run_then_resume_logs_every_update_once(tmp_path):
+    total = 64 * 30
+    proc = start_and_wait_for_checkpoint(command(tmp_path, total), tmp_path, 4)
+    proc.kill()
+    proc.communicate()
+    resumed = subprocess.run(command(tmp_path, total, "--resume", "auto"), capture_output=True, text=True)
+    assert resumed.returncode == 0, resumed.stderr
+    assert "resuming" in resumed.stdout and "fresh episodes" in resumed.stdout
+    assert logged_steps(tmp_path) == list(range(64, total + 1, 64))
+    assert logged_steps(tmp_path, "charts/SPS") == list(range(64, total + 1, 64))
+    assert [os.path.basename(p) for p in checkpoints(tmp_path)] == ["update_000029.pt", "update_000030.pt"]
+
+
+def test_sigterm_checkpoints_and_exits_then_resume_finishes(tmp_path):
+    total = 64 * 400
+    proc = start_and_wait_for_checkpoint(command(tmp_path, total), tmp_path, 2)
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 128 + signal.SIGTERM, err
+    assert "SIGTERM: finishing this update" in err and "stopped after update" in out
+    stopped_at = int(out.split("stopped after update ")[1].split(";")[0])
+    assert stopped_at < 400 and checkpoints(tmp_path)[-1].endswith(f"update_{stopped_at:06d}.pt")
+    assert logged_steps(tmp_path)[-1] == 64 * stopped_at
+    checkpoint = torch.load(checkpoints(tmp_path)[-1], weights_only=False)
+    assert checkpoint["global_step"] == 64 * stopped_at and checkpoint["iteration"] == stopped_at
+
+
+def test_resume_reproduces_uninterrupted_parameters_except_for_fresh_episodes(tmp_path):
+    """From a checkpoint, the update is a pure function of the state: resuming right after the
+    final checkpoint of a finished run reloads exactly its parameters."""
+    subprocess.run(command(tmp_path, 64 * 3), check=True, capture_output=True)
+    saved = torch.load(checkpoints(tmp_path)[-1], weights_only=False)
+    ppo_continuous_bae.main([*ENV, *TINY, "--total-timesteps", str(64 * 3), "--run-dir", str(tmp_path),
+                             "--resume", "auto", "--run-name", "run", "--save-model"])
+    model = torch.load(os.path.join(tmp_path, "run", "model.pt"), weights_only=False)
+    for name, tensor in saved["agent"].items():
+        assert torch.equal(model["agent"][name], tensor), name
+
+
+def test_corrupt_newest_checkpoint_falls_back_and_named_path_is_refused(tmp_path):
+    subprocess.run(command(tmp_path, 64 * 3), check=True, capture_output=True)
+    newest, previous = checkpoints(tmp_path)[-1], checkpoints(tmp_path)[-2]
+    with open(newest, "r+b") as f:
+        f.truncate(100)
+    refused = subprocess.run(command(tmp_path, 64 * 3, "--resume", newest), capture_output=True, text=True)
+    assert refused.returncode == 2
+    assert refused.stderr.strip().splitlines() == [
+        f"ppo_continuous_bae.py: error: checkpoint {newest} is truncated or corrupt (RuntimeError) (see --help)"]
+    resumed = subprocess.run(command(tmp_path, 64 * 4, "--resume", "auto", "--total-timesteps", str(64 * 3)),
+                             capture_output=True, text=True)
+    assert resumed.returncode == 0, resumed.stderr
+    assert f"checkpoint {newest} is truncated or corrupt" in resumed.stderr
+    assert "after update 2 " in resumed.stdout and os.path.basename(previous) == "update_000002.pt"
+
+
+def test_conflicting_arguments_are_refused(tmp_path):
+    subprocess.run(command(tmp_path, 64 * 2), check=True, capture_output=True)
+    refused = subprocess.run(command(tmp_path, 64 * 2, "--resume", checkpoints(tmp_path)[-1], "--method", "rad"),
+                             capture_output=True, text=True)
+    assert refused.returncode == 2
+    assert "arguments conflict with checkpoint" in refused.stderr and "--method rad (checkpoint: bae)" in refused.stderr
+    # 'auto' with other arguments finds nothing to resume and starts a new run.
+    fresh = subprocess.run(command(tmp_path, 64 * 2, "--resume", "auto", "--seed", "9", "--run-name", "other"),
+                           capture_output=True, text=True)
+    assert fresh.returncode == 0 and "resuming" not in fresh.stdout
+
+
+class NaNReward(gym.Env):
+    observation_space = gym.spaces.Box(-1, 1, (3,), np.float32)
+    action_space = gym.spaces.Box(-1, 1, (1,), np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return np.zeros(3, np.float32), {}
+
+    def step(self, action):
+        self.t += 1
+        return np.zeros(3, np.float32), float("nan") if self.t == 100 else 1.0, False, self.t == 150, {}
+
+
+def test_non_finite_loss_stops_naming_the_update_and_term(tmp_path):
+    gym.register("tests/NaNReward-v0", entry_point=NaNReward)
+    with pytest.raises(SystemExit) as stop:
+        ppo_continuous_bae.main(["--env-id", "tests/NaNReward-v0", *TINY, "--total-timesteps", "640",
+                                 "--run-dir", str(tmp_path), "--run-name", "run", "--checkpoint-every", "1"])
+    message = str(stop.value.code)
+    assert "non-finite" in message and "value_loss" in message and "at update 2" in message
+    assert message.endswith("update_000001.pt")
+
+
+def test_evaluate_script_reports_mean_and_std(tmp_path):
+    subprocess.run(command(tmp_path, 64 * 2, "--save-model"), check=True, capture_output=True)
+    result = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "evaluate.py"),
+                             os.path.join(tmp_path, "run", "model.pt"), "--episodes", "2"],
+                            capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    line = result.stdout.strip().splitlines()[-1]
+    assert line.startswith("dm_control/cartpole-three_poles-v0: return ") and "over 2 episodes" in line
+    mean = float(line.split("return ")[1].split(" +-")[0])
+    assert 0 < mean < 1000
+    bad = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "evaluate.py"), str(tmp_path / "nope.pt")],
+                         capture_output=True, text=True)
+    assert bad.returncode == 2 and "nope.pt" in bad.stderr
