@@ -7,9 +7,12 @@ the methods differ; flags and TensorBoard names match ppo_continuous_bae.py.
 
 import argparse
 import contextlib
+import glob
 import io
 import os
 import random
+import signal
+import sys
 import time
 from collections import deque
 
@@ -94,6 +97,13 @@ def parse_args(argv=None):
     p.add_argument("--run-dir", default="runs", help="TensorBoard logs go to <run-dir>/<run name>")
     p.add_argument("--run-name", default=None,
                    help="run folder name (default: <env>__<exp-name>__<method>__<seed>__<unix time>)")
+    p.add_argument("--checkpoint-every", type=int, default=25,
+                   help="write a checkpoint every N updates into <run>/checkpoints (0: only on stop and at the end)")
+    p.add_argument("--resume", default=None,
+                   help="'auto': continue the newest valid checkpoint of a run with the same arguments "
+                        "(start afresh if none); or a checkpoint path")
+    p.add_argument("--save-model", action=argparse.BooleanOptionalAction, default=False,
+                   help="write the final model to <run>/model.pt (for scripts/evaluate.py)")
     args = p.parse_args(argv)
 
     if args.env_id not in GAMES:
@@ -103,6 +113,8 @@ def parse_args(argv=None):
     for name in positive:
         if getattr(args, name) <= 0:
             p.error(f"--{name.replace('_', '-')} must be positive, got {getattr(args, name)}")
+    if args.checkpoint_every < 0:
+        p.error(f"--checkpoint-every must not be negative, got {args.checkpoint_every}")
     if args.num_threads is not None and args.num_threads <= 0:
         p.error(f"--num-threads must be positive, got {args.num_threads}")
     if args.num_levels < 0 or args.start_level < 0:
@@ -125,9 +137,69 @@ def parse_args(argv=None):
         augmentations.make(args.aug, "image")
     except ValueError as e:
         p.error(str(e))
+    args.checkpoint = None
+    if args.resume is not None:
+        try:
+            args.checkpoint = find_checkpoint(args)
+        except CheckpointError as e:
+            p.error(str(e))
+        if args.checkpoint is not None:
+            args.run_name = args.checkpoint["args"]["run_name"]
     if args.run_name is None:
         args.run_name = f"{args.env_id}__{args.exp_name}__{args.method}__{args.seed}__{int(time.time())}"
     return args
+
+
+# Checkpoints
+
+# Arguments that may change when a run is resumed; every other one must match.
+RESUMABLE_CHANGES = {"resume", "run_name", "run_dir", "checkpoint_every", "save_model", "cuda", "num_threads",
+                     "checkpoint"}
+
+
+class CheckpointError(Exception):
+    pass
+
+
+def save_atomically(obj, path):
+    """Write to a temporary file, then rename: a kill never leaves a half-written file."""
+    tmp = f"{path}.tmp"
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path):
+    try:
+        return torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as e:
+        raise CheckpointError(f"checkpoint {path} is truncated or corrupt ({type(e).__name__})") from None
+
+
+def argument_conflicts(saved, current):
+    return [f"--{k.replace('_', '-')} {current[k]} (checkpoint: {saved.get(k)})"
+            for k in sorted(current) if k not in RESUMABLE_CHANGES and saved.get(k) != current[k]]
+
+
+def find_checkpoint(args):
+    """The checkpoint to resume: --resume PATH, or for 'auto' the newest valid one under
+    --run-dir (of --run-name if given) whose arguments match; None when there is none."""
+    current = vars(args)
+    if args.resume != "auto":
+        checkpoint = load_checkpoint(args.resume)
+        conflicts = argument_conflicts(checkpoint["args"], current)
+        if conflicts:
+            raise CheckpointError(f"arguments conflict with checkpoint {args.resume}: {'; '.join(conflicts)}")
+        return checkpoint
+    pattern = os.path.join(args.run_dir, args.run_name or "*", "checkpoints", "update_*.pt")
+    for path in sorted(glob.glob(pattern), key=os.path.getmtime, reverse=True):
+        try:
+            checkpoint = load_checkpoint(path)
+        except CheckpointError as e:
+            print(f"{e}; trying an older one", file=sys.stderr)
+            continue
+        if not argument_conflicts(checkpoint["args"], current):
+            return checkpoint
+    return None
 
 
 # Environments
@@ -173,17 +245,17 @@ class ProcgenVectorEnv(gym.vector.VectorEnv):
         self.env = None
 
 
-def make_train_envs(args):
+def make_train_envs(args, seed):
     envs = ProcgenVectorEnv(args.num_envs, args.env_id, args.num_levels, args.start_level,
-                            args.distribution_mode, args.seed)
+                            args.distribution_mode, seed)
     envs = gym.wrappers.vector.RecordEpisodeStatistics(envs)  # raw returns, before normalisation
     envs = gym.wrappers.vector.NormalizeReward(envs, gamma=args.gamma)
     return gym.wrappers.vector.ClipReward(envs, -10, 10)
 
 
-def make_test_envs(args):
+def make_test_envs(args, seed):
     """The full level distribution of the same mode; no reward normalisation."""
-    envs = ProcgenVectorEnv(args.num_eval_envs, args.env_id, 0, 0, args.distribution_mode, args.seed + 10_000)
+    envs = ProcgenVectorEnv(args.num_eval_envs, args.env_id, 0, 0, args.distribution_mode, seed)
     return gym.wrappers.vector.RecordEpisodeStatistics(envs)
 
 
@@ -256,13 +328,13 @@ def main(argv=None):
     aug_generator = torch.Generator(device=device).manual_seed(args.seed)
     augment = augmentations.make(args.aug, "image")
 
-    run_path = os.path.join(args.run_dir, args.run_name)
-    writer = SummaryWriter(run_path)
-    writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" +
-                    "\n".join(f"|{k}|{v}|" for k, v in sorted(vars(args).items())))
-
-    envs = make_train_envs(args)
-    test_envs = make_test_envs(args)
+    checkpoint = vars(args).pop("checkpoint")
+    first_iteration, global_step = (1, 0) if checkpoint is None else (checkpoint["iteration"] + 1,
+                                                                       checkpoint["global_step"])
+    # A resumed run starts fresh episodes: procgen can only be seeded when it is built.
+    envs = make_train_envs(args, args.seed + first_iteration - 1)
+    reward_normalizer = envs.env  # ClipReward(NormalizeReward(...))
+    test_envs = make_test_envs(args, args.seed + 10_000 + first_iteration - 1)
     agent = Agent(envs.single_action_space.n).to(device, memory_format=torch.channels_last)
     optimizer = torch.optim.Adam(agent.parameters(), lr=args.learning_rate, eps=1e-5)
 
@@ -274,187 +346,262 @@ def main(argv=None):
     values = torch.zeros((T, N), device=device)
     rewards_host = np.zeros((T, N), dtype=np.float32)  # copied to the device once per rollout
     dones_host = np.zeros((T, N), dtype=np.float32)
-
     recent_returns = deque(maxlen=100)
-    global_step = 0
-    start_time = time.time()
+
+    run_path = os.path.join(args.run_dir, args.run_name)
+    checkpoint_dir = os.path.join(run_path, "checkpoints")
+    last_checkpoint = None
+    if checkpoint is not None:
+        agent.load_state_dict(checkpoint["agent"])
+        optimizer.load_state_dict(checkpoint["optimizer"])
+        vars(reward_normalizer.return_rms).update(checkpoint["return_rms"])
+        random.setstate(checkpoint["rng"]["python"])
+        np.random.set_state(checkpoint["rng"]["numpy"])
+        torch.set_rng_state(checkpoint["rng"]["torch"])
+        if device.type == "cuda" and checkpoint["rng"]["cuda"] is not None:
+            torch.cuda.set_rng_state_all(checkpoint["rng"]["cuda"])
+        aug_generator.set_state(checkpoint["rng"]["aug"])
+        recent_returns.extend(checkpoint["recent_returns"])
+        print(f"resuming {run_path} after update {checkpoint['iteration']} (step {global_step}); "
+              f"the environments start fresh episodes")
+    # On resume, TensorBoard drops what the killed run logged after its checkpoint.
+    writer = SummaryWriter(run_path, purge_step=global_step + 1 if checkpoint else None)
+    if checkpoint is None:
+        writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" +
+                        "\n".join(f"|{k}|{v}|" for k, v in sorted(vars(args).items())))
+
+    def write_checkpoint(iteration):
+        os.makedirs(checkpoint_dir, exist_ok=True)
+        writer.flush()  # what the checkpoint covers is on disk before it
+        path = os.path.join(checkpoint_dir, f"update_{iteration:06d}.pt")
+        save_atomically({
+            "args": vars(args), "iteration": iteration, "global_step": global_step,
+            "agent": agent.state_dict(), "optimizer": optimizer.state_dict(),
+            "return_rms": dict(vars(reward_normalizer.return_rms)),
+            "rng": {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state(),
+                    "cuda": torch.cuda.get_rng_state_all() if device.type == "cuda" else None,
+                    "aug": aug_generator.get_state()},
+            "recent_returns": list(recent_returns),
+        }, path)
+        for old in sorted(glob.glob(os.path.join(checkpoint_dir, "update_*.pt")))[:-2]:
+            os.remove(old)  # keep two: the previous one is the fallback if the newest is damaged
+        return path
+
+    # SIGINT / SIGTERM: finish the current update, checkpoint, exit; a second signal exits at once.
+    stop_signal = []
+
+    def request_stop(signum, frame):
+        if stop_signal:
+            raise SystemExit(128 + signum)
+        stop_signal.append(signum)
+        print(f"{signal.Signals(signum).name}: finishing this update, then checkpoint and exit "
+              f"(send it again to exit now)", file=sys.stderr, flush=True)
+
+    previous_handlers = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+    start_time, start_step = time.time(), global_step
     next_obs_np, _ = envs.reset()
     next_obs = torch.as_tensor(next_obs_np, device=device)
     next_done_host = np.zeros(N, dtype=np.float32)
     test_obs = torch.as_tensor(test_envs.reset()[0], device=device)
 
-    for iteration in range(1, args.num_iterations + 1):
-        lr = args.learning_rate * (1.0 - (iteration - 1.0) / args.num_iterations if args.anneal_lr else 1.0)
-        optimizer.param_groups[0]["lr"] = lr
+    try:
+        for iteration in range(first_iteration, args.num_iterations + 1):
+            lr = args.learning_rate * (1.0 - (iteration - 1.0) / args.num_iterations if args.anneal_lr else 1.0)
+            optimizer.param_groups[0]["lr"] = lr
 
-        with torch.inference_mode():
-            # Rollout: only observations and actions cross between host and device per step.
-            for step in range(T):
-                global_step += N
-                obs[step] = next_obs
-                dones_host[step] = next_done_host
-                with autocast():
-                    logits, value = agent(next_obs)
-                dist = Categorical(logits=logits)
-                action = dist.sample()
-                actions[step] = action
-                logprobs[step] = dist.log_prob(action)
-                values[step] = value
-
-                next_obs_np, reward, terminations, truncations, infos = envs.step(action.cpu().numpy())
-                next_obs = torch.as_tensor(next_obs_np, device=device)
-                rewards_host[step] = reward
-                next_done_host = np.logical_or(terminations, truncations).astype(np.float32)
-                if "episode" in infos:
-                    for i in np.flatnonzero(infos["_episode"]):
-                        recent_returns.append(infos["episode"]["r"][i])
-                        writer.add_scalar("charts/episodic_return", infos["episode"]["r"][i], global_step)
-                        writer.add_scalar("charts/episodic_length", infos["episode"]["l"][i], global_step)
-
-            rewards = torch.as_tensor(rewards_host, device=device)
-            dones = torch.as_tensor(dones_host, device=device)
-            next_done = torch.as_tensor(next_done_host, device=device)
-            with autocast():
-                next_value = agent(next_obs)[1]
-
-            # Advantages: the only place BAE differs from GAE (Algorithm 1, lines 9-10).
-            if args.method == "bae":
-                # M augmented copies of every observation of the rollout, valued in chunks
-                # of --bae-chunk images with the rollout's parameters. Used nowhere else.
-                obs[T] = next_obs
-                clean = obs.reshape(-1, 64, 64, 3)  # [(T+1) N, 64, 64, 3], a view
-                aug_values = torch.zeros((args.bae_num_augs, clean.shape[0]), device=device)
-                for m in range(args.bae_num_augs):
-                    for start in range(0, clean.shape[0], args.bae_chunk):
-                        chunk = augment(clean[start:start + args.bae_chunk], aug_generator)
-                        with autocast():
-                            aug_values[m, start:start + args.bae_chunk] = agent(chunk)[1]
-                aug_values = aug_values.reshape(args.bae_num_augs, T + 1, N)
-                value_sets = torch.cat((torch.cat((values, next_value[None]))[None], aug_values))  # [M+1, T+1, N]
-                mean_values = value_sets[:, :T].mean(0)
-                advantages = bae(rewards, value_sets[:, :T], dones, value_sets[:, T], next_done,
-                                 args.gamma, args.gae_lambda)
-                if args.bae_value_target == "mean":
-                    returns = advantages + mean_values
-                elif args.bae_value_target == "clean":
-                    returns = advantages + values
-                else:
-                    returns = gae(rewards, values, dones, next_value, next_done,
-                                  args.gamma, args.gae_lambda) + mean_values
-                writer.add_scalar("charts/bae_value_gap", (aug_values[:, :T] - values).abs().mean().item(), global_step)
-            else:
-                advantages = gae(rewards, values, dones, next_value, next_done, args.gamma, args.gae_lambda)
-                returns = advantages + values
-
-        b_obs = obs[:T].reshape(-1, 64, 64, 3)
-        b_actions = actions.reshape(-1)
-        b_logprobs = logprobs.reshape(-1)
-        b_advantages = advantages.reshape(-1)
-        b_returns = returns.reshape(-1)
-        b_values = values.reshape(-1)
-
-        # PPO update
-        clipfracs = []
-        for epoch in range(args.update_epochs):
-            b_inds = torch.randperm(args.batch_size, device=device)
-            for start in range(0, args.batch_size, args.minibatch_size):
-                mb_inds = b_inds[start:start + args.minibatch_size]
-                mb_advantages = b_advantages[mb_inds]
-                if args.norm_adv:  # over the whole minibatch, whatever --update-chunk
-                    mb_advantages = (mb_advantages - mb_advantages.mean()) / (mb_advantages.std() + 1e-8)
-                optimizer.zero_grad()
-                # Gradients accumulate over chunks of --update-chunk images: the minibatch's
-                # gradient, with peak memory bounded by the chunk.
-                for chunk in range(0, args.minibatch_size, args.update_chunk):
-                    inds = mb_inds[chunk:chunk + args.update_chunk]
-                    chunk_advantages = mb_advantages[chunk:chunk + args.update_chunk]
-                    chunk_obs = b_obs[inds]
-                    if args.method == "rad":
-                        chunk_obs = augment(chunk_obs, aug_generator)
-                    with autocast():
-                        logits, newvalue = agent(chunk_obs)
-                    dist = Categorical(logits=logits)
-                    newlogprob = dist.log_prob(b_actions[inds])
-                    entropy = dist.entropy()
-                    logratio = newlogprob - b_logprobs[inds]
-                    ratio = logratio.exp()
-
-                    with torch.no_grad():
-                        old_approx_kl = (-logratio).mean()
-                        approx_kl = ((ratio - 1) - logratio).mean()
-                        clipfracs.append(((ratio - 1.0).abs() > args.clip_coef).float().mean().item())
-
-                    pg_loss1 = -chunk_advantages * ratio
-                    pg_loss2 = -chunk_advantages * torch.clamp(ratio, 1 - args.clip_coef, 1 + args.clip_coef)
-                    pg_loss = torch.max(pg_loss1, pg_loss2).mean()
-
-                    if args.clip_vloss:
-                        v_loss_unclipped = (newvalue - b_returns[inds]) ** 2
-                        v_clipped = b_values[inds] + torch.clamp(
-                            newvalue - b_values[inds], -args.clip_coef, args.clip_coef)
-                        v_loss_clipped = (v_clipped - b_returns[inds]) ** 2
-                        v_loss = 0.5 * torch.max(v_loss_unclipped, v_loss_clipped).mean()
-                    else:
-                        v_loss = 0.5 * ((newvalue - b_returns[inds]) ** 2).mean()
-
-                    entropy_loss = entropy.mean()
-                    loss = pg_loss - args.ent_coef * entropy_loss + v_loss * args.vf_coef
-
-                    if args.method == "drac":
-                        # DrAC: G_pi = -log pi(a'|f(s)), a' ~ pi(.|s); G_V = 0.5 (V(f(s)) - sg V(s))^2.
-                        # The clean pass is the PPO loss's own (logits, newvalue).
-                        with autocast():
-                            aug_logits, aug_value = agent(augment(chunk_obs, aug_generator))
-                        policy_reg = -Categorical(logits=aug_logits).log_prob(dist.sample()).mean()
-                        value_reg = 0.5 * ((aug_value - newvalue.detach()) ** 2).mean()
-                        loss = loss + args.drac_coef * (policy_reg + value_reg)
-
-                    (loss * len(inds) / args.minibatch_size).backward()
-                nn.utils.clip_grad_norm_(agent.parameters(), args.max_grad_norm)
-                optimizer.step()
-
-            if args.target_kl is not None and approx_kl > args.target_kl:
-                break
-
-        # Generalisation: the test envs keep their episodes going between evaluations.
-        if iteration % args.eval_every == 0 or iteration == args.num_iterations:
             with torch.inference_mode():
-                for _ in range(args.eval_steps):
+                # Rollout: only observations and actions cross between host and device per step.
+                for step in range(T):
+                    global_step += N
+                    obs[step] = next_obs
+                    dones_host[step] = next_done_host
                     with autocast():
-                        logits = agent(test_obs)[0]
-                    test_action = logits.argmax(-1) if args.eval_greedy else Categorical(logits=logits).sample()
-                    test_obs_np, _, _, _, test_infos = test_envs.step(test_action.cpu().numpy())
-                    test_obs = torch.as_tensor(test_obs_np, device=device)
-                    if "episode" in test_infos:
-                        for i in np.flatnonzero(test_infos["_episode"]):
-                            writer.add_scalar("charts/test_episodic_return", test_infos["episode"]["r"][i], global_step)
-                            writer.add_scalar("charts/test_episodic_length", test_infos["episode"]["l"][i], global_step)
+                        logits, value = agent(next_obs)
+                    dist = Categorical(logits=logits)
+                    action = dist.sample()
+                    actions[step] = action
+                    logprobs[step] = dist.log_prob(action)
+                    values[step] = value
 
-        y_pred, y_true = b_values.cpu().numpy(), b_returns.cpu().numpy()
-        var_y = np.var(y_true)
-        explained_var = np.nan if var_y == 0 else 1 - np.var(y_true - y_pred) / var_y
+                    next_obs_np, reward, terminations, truncations, infos = envs.step(action.cpu().numpy())
+                    next_obs = torch.as_tensor(next_obs_np, device=device)
+                    rewards_host[step] = reward
+                    next_done_host = np.logical_or(terminations, truncations).astype(np.float32)
+                    if "episode" in infos:
+                        for i in np.flatnonzero(infos["_episode"]):
+                            recent_returns.append(infos["episode"]["r"][i])
+                            writer.add_scalar("charts/episodic_return", infos["episode"]["r"][i], global_step)
+                            writer.add_scalar("charts/episodic_length", infos["episode"]["l"][i], global_step)
 
-        sps = int(global_step / (time.time() - start_time))
-        writer.add_scalar("charts/learning_rate", lr, global_step)
-        writer.add_scalar("losses/value_loss", v_loss.item(), global_step)
-        writer.add_scalar("losses/policy_loss", pg_loss.item(), global_step)
-        writer.add_scalar("losses/entropy", entropy_loss.item(), global_step)
-        writer.add_scalar("losses/old_approx_kl", old_approx_kl.item(), global_step)
-        writer.add_scalar("losses/approx_kl", approx_kl.item(), global_step)
-        writer.add_scalar("losses/clipfrac", np.mean(clipfracs), global_step)
-        writer.add_scalar("losses/explained_variance", explained_var, global_step)
-        if args.method == "drac":
-            writer.add_scalar("losses/drac_policy_reg", policy_reg.item(), global_step)
-            writer.add_scalar("losses/drac_value_reg", value_reg.item(), global_step)
-        writer.add_scalar("charts/SPS", sps, global_step)
-        recent_return = f"{np.mean(recent_returns):.2f}" if recent_returns else "n/a"
-        print(f"update {iteration}/{args.num_iterations}  step {global_step}  SPS {sps}  "
-              f"return (last 100 episodes) {recent_return}", flush=True)
+                rewards = torch.as_tensor(rewards_host, device=device)
+                dones = torch.as_tensor(dones_host, device=device)
+                next_done = torch.as_tensor(next_done_host, device=device)
+                with autocast():
+                    next_value = agent(next_obs)[1]
 
-    envs.close()
-    test_envs.close()
-    writer.close()
+                # Advantages: the only place BAE differs from GAE (Algorithm 1, lines 9-10).
+                if args.method == "bae":
+                    # M augmented copies of every observation of the rollout, valued in chunks
+                    # of --bae-chunk images with the rollout's parameters. Used nowhere else.
+                    obs[T] = next_obs
+                    clean = obs.reshape(-1, 64, 64, 3)  # [(T+1) N, 64, 64, 3], a view
+                    aug_values = torch.zeros((args.bae_num_augs, clean.shape[0]), device=device)
+                    for m in range(args.bae_num_augs):
+                        for start in range(0, clean.shape[0], args.bae_chunk):
+                            chunk = augment(clean[start:start + args.bae_chunk], aug_generator)
+                            with autocast():
+                                aug_values[m, start:start + args.bae_chunk] = agent(chunk)[1]
+                    aug_values = aug_values.reshape(args.bae_num_augs, T + 1, N)
+                    value_sets = torch.cat((torch.cat((values, next_value[None]))[None], aug_values))  # [M+1, T+1, N]
+                    mean_values = value_sets[:, :T].mean(0)
+                    advantages = bae(rewards, value_sets[:, :T], dones, value_sets[:, T], next_done,
+                                     args.gamma, args.gae_lambda)
+                    if args.bae_value_target == "mean":
+                        returns = advantages + mean_values
+                    elif args.bae_value_target == "clean":
+                        returns = advantages + values
+                    else:
+                        returns = gae(rewards, values, dones, next_value, next_done,
+                                      args.gamma, args.gae_lambda) + mean_values
+                    writer.add_scalar("charts/bae_value_gap", (aug_values[:, :T] - values).abs().mean().item(), global_step)
+                else:
+                    advantages = gae(rewards, values, dones, next_value, next_done, args.gamma, args.gae_lambda)
+                    returns = advantages + values
+
+            b_obs = obs[:T].reshape(-1, 64, 64, 3)
+            b_actions = actions.reshape(-1)
+            b_logprobs = logprobs.reshape(-1)
+            b_advantages = advantages.reshape(-1)
+            b_returns = returns.reshape(-1)
+            b_values = values.reshape(-1)
+
+            # PPO update
+            clipfracs = []
+            for epoch in range(args.update_epochs):
+                b_inds = torch.randperm(args.batch_size, device=device)
+                for start in range(0, args.batch_size, args.minibatch_size):
+                    mb_inds = b_inds[start:start + args.minibatch_size]
+                    mb_advantages = b_advantages[mb_inds]
+                    if args.norm_adv:  # over the whole minibatch, whatever --update-chunk
+                        mb_advantages = (mb_advantages - mb_advantages.mean()) / (mb_advantages.std() + 1e-8)
+                    optimizer.zero_grad()
+                    # Gradients accumulate over chunks of --update-chunk images: the minibatch's
+                    # gradient, with peak memory bounded by the chunk.
+                    for chunk in range(0, args.minibatch_size, args.update_chunk):
+                        inds = mb_inds[chunk:chunk + args.update_chunk]
+                        chunk_advantages = mb_advantages[chunk:chunk + args.update_chunk]
+                        chunk_obs = b_obs[inds]
+                        if args.method == "rad":
+                            chunk_obs = augment(chunk_obs, aug_generator)
+                        with autocast():
+                            logits, newvalue = agent(chunk_obs)
+                        dist = Categorical(logits=logits)
+                        newlogprob = dist.log_prob(b_actions[inds])
+                        entropy = dist.entropy()
+                        logratio = newlogprob - b_logprobs[inds]
+                        ratio = logratio.exp()
+
+                        with torch.no_grad():
+                            old_approx_kl = (-logratio).mean()
+                            approx_kl = ((ratio - 1) - logratio).mean()
+                            clipfracs.append(((ratio - 1.0).abs() > args.clip_coef).float().mean().item())
+
+                        pg_loss1 = -chunk_advantages * ratio
+                        pg_loss2 = -chunk_advantages * torch.clamp(ratio, 1 - args.clip_coef, 1 + args.clip_coef)
+                        pg_loss = torch.max(pg_loss1, pg_loss2).mean()
+
+                        if args.clip_vloss:
+                            v_loss_unclipped = (newvalue - b_returns[inds]) ** 2
+                            v_clipped = b_values[inds] + torch.clamp(
+                                newvalue - b_values[inds], -args.clip_coef, args.clip_coef)
+                            v_loss_clipped = (v_clipped - b_returns[inds]) ** 2
+                            v_loss = 0.5 * torch.max(v_loss_unclipped, v_loss_clipped).mean()
+                        else:
+                            v_loss = 0.5 * ((newvalue - b_returns[inds]) ** 2).mean()
+
+                        entropy_loss = entropy.mean()
+                        loss = pg_loss - args.ent_coef * entropy_loss + v_loss * args.vf_coef
+
+                        if args.method == "drac":
+                            # DrAC: G_pi = -log pi(a'|f(s)), a' ~ pi(.|s); G_V = 0.5 (V(f(s)) - sg V(s))^2.
+                            # The clean pass is the PPO loss's own (logits, newvalue).
+                            with autocast():
+                                aug_logits, aug_value = agent(augment(chunk_obs, aug_generator))
+                            policy_reg = -Categorical(logits=aug_logits).log_prob(dist.sample()).mean()
+                            value_reg = 0.5 * ((aug_value - newvalue.detach()) ** 2).mean()
+                            loss = loss + args.drac_coef * (policy_reg + value_reg)
+
+                        if not torch.isfinite(loss):
+                            terms = {"policy_loss": pg_loss, "value_loss": v_loss, "entropy": entropy_loss}
+                            if args.method == "drac":
+                                terms.update(drac_policy_reg=policy_reg, drac_value_reg=value_reg)
+                            bad = [name for name, value in terms.items() if not torch.isfinite(value)]
+                            raise SystemExit(f"ppo_procgen_bae.py: error: non-finite {', '.join(bad)} at update "
+                                             f"{iteration}; stopped, last good checkpoint: {last_checkpoint}")
+                        (loss * len(inds) / args.minibatch_size).backward()
+                    nn.utils.clip_grad_norm_(agent.parameters(), args.max_grad_norm)
+                    optimizer.step()
+
+                if args.target_kl is not None and approx_kl > args.target_kl:
+                    break
+
+            if not all(torch.isfinite(param).all() for param in agent.parameters()):
+                raise SystemExit(f"ppo_procgen_bae.py: error: non-finite parameters after update {iteration}; "
+                                 f"stopped, last good checkpoint: {last_checkpoint}")
+
+            # Generalisation: the test envs keep their episodes going between evaluations.
+            if iteration % args.eval_every == 0 or iteration == args.num_iterations:
+                with torch.inference_mode():
+                    for _ in range(args.eval_steps):
+                        with autocast():
+                            logits = agent(test_obs)[0]
+                        test_action = logits.argmax(-1) if args.eval_greedy else Categorical(logits=logits).sample()
+                        test_obs_np, _, _, _, test_infos = test_envs.step(test_action.cpu().numpy())
+                        test_obs = torch.as_tensor(test_obs_np, device=device)
+                        if "episode" in test_infos:
+                            for i in np.flatnonzero(test_infos["_episode"]):
+                                writer.add_scalar("charts/test_episodic_return", test_infos["episode"]["r"][i], global_step)
+                                writer.add_scalar("charts/test_episodic_length", test_infos["episode"]["l"][i], global_step)
+
+            y_pred, y_true = b_values.cpu().numpy(), b_returns.cpu().numpy()
+            var_y = np.var(y_true)
+            explained_var = np.nan if var_y == 0 else 1 - np.var(y_true - y_pred) / var_y
+
+            sps = int((global_step - start_step) / (time.time() - start_time))
+            writer.add_scalar("charts/learning_rate", lr, global_step)
+            writer.add_scalar("losses/value_loss", v_loss.item(), global_step)
+            writer.add_scalar("losses/policy_loss", pg_loss.item(), global_step)
+            writer.add_scalar("losses/entropy", entropy_loss.item(), global_step)
+            writer.add_scalar("losses/old_approx_kl", old_approx_kl.item(), global_step)
+            writer.add_scalar("losses/approx_kl", approx_kl.item(), global_step)
+            writer.add_scalar("losses/clipfrac", np.mean(clipfracs), global_step)
+            writer.add_scalar("losses/explained_variance", explained_var, global_step)
+            if args.method == "drac":
+                writer.add_scalar("losses/drac_policy_reg", policy_reg.item(), global_step)
+                writer.add_scalar("losses/drac_value_reg", value_reg.item(), global_step)
+            writer.add_scalar("charts/SPS", sps, global_step)
+            recent_return = f"{np.mean(recent_returns):.2f}" if recent_returns else "n/a"
+            print(f"update {iteration}/{args.num_iterations}  step {global_step}  SPS {sps}  "
+                  f"return (last 100 episodes) {recent_return}", flush=True)
+
+            if stop_signal or iteration == args.num_iterations or (
+                    args.checkpoint_every and iteration % args.checkpoint_every == 0):
+                last_checkpoint = write_checkpoint(iteration)
+            if stop_signal:
+                print(f"stopped after update {iteration}; continue with --resume auto (checkpoint {last_checkpoint})")
+                break
+    finally:
+        for sig, handler in previous_handlers.items():
+            signal.signal(sig, handler)
+        envs.close()
+        test_envs.close()
+        writer.close()
+    if args.save_model and not stop_signal:
+        save_atomically({"args": vars(args), "agent": agent.state_dict()}, os.path.join(run_path, "model.pt"))
     print(f"TensorBoard logs: {run_path}")
+    if stop_signal:
+        sys.exit(128 + stop_signal[0])
 
 
 if __name__ == "__main__":

@@ -36,7 +36,7 @@ def test_training_uses_levels_0_to_200_and_testing_the_full_distribution():
     args = parsed()
     train_seeds, test_seeds = set(), set()
     for make, seen in ((ppo_procgen_bae.make_train_envs, train_seeds), (ppo_procgen_bae.make_test_envs, test_seeds)):
-        envs = make(args)
+        envs = make(args, seed=1)
         _, info = envs.reset()
         seen.update(info["level_seed"])
         rng = np.random.default_rng(0)
@@ -58,7 +58,7 @@ def test_logged_return_is_the_sum_of_that_episodes_raw_rewards(monkeypatch):
         return out
 
     monkeypatch.setattr(ppo_procgen_bae.ProcgenVectorEnv, "step", recording_step)
-    envs = ppo_procgen_bae.make_train_envs(parsed("--env-id", "starpilot"))
+    envs = ppo_procgen_bae.make_train_envs(parsed("--env-id", "starpilot"), seed=1)
     envs.reset()
     running, checked = np.zeros(8), 0
     rng = np.random.default_rng(1)
@@ -78,7 +78,7 @@ def test_logged_return_is_the_sum_of_that_episodes_raw_rewards(monkeypatch):
 
 
 def test_observations_are_uint8_nhwc_and_model_takes_them():
-    envs = ppo_procgen_bae.make_train_envs(parsed())
+    envs = ppo_procgen_bae.make_train_envs(parsed(), seed=1)
     obs, _ = envs.reset()
     assert obs.shape == (8, 64, 64, 3) and obs.dtype == np.uint8
     import torch
