@@ -1,17 +1,18 @@
 #!/usr/bin/env bash
 # Run a grid of methods x environments x seeds, locally or as a Slurm job array.
 #
-#   scripts/sweep.sh PRESET [--jobs N] [--dry-run] [--slurm] [--seeds S] [--total-timesteps T]
+#   scripts/sweep.sh PRESET [--jobs N] [--dry-run] [--slurm] [--seeds S] [--total-timesteps T] [--envs A,B]
 #                    [--run-dir DIR] [--cpus C] [--gpus G] [--time HH:MM:SS] [--partition P] [-- extra flags]
 #
-# Presets: paper-procgen, paper-dmc, paper-pybullet (the paper's grids) and smoke (a tiny grid).
+# Presets: paper-procgen, paper-dmc, paper-pybullet (the paper's grids) and smoke (a tiny grid);
+# --envs runs a comma-separated subset of environments with the preset's script and settings.
 # Each run is named <env>__<method>__<seed> under --run-dir (default runs/PRESET), logs to
 # <run-dir>/logs/<name>.log and is marked <run-dir>/logs/<name>.done when it finishes, so a
 # stopped sweep started again skips finished runs and resumes the others from their checkpoints
 # (--resume auto).
 set -euo pipefail
 
-usage() { sed -n '2,12p' "$0" | sed 's/^# \{0,1\}//'; }
+usage() { sed -n '2,13p' "$0" | sed 's/^# \{0,1\}//'; }
 die() { echo "sweep.sh: error: $*" >&2; exit 2; }
 
 root=$(cd "$(dirname "$0")/.." && pwd)
@@ -19,7 +20,7 @@ root=$(cd "$(dirname "$0")/.." && pwd)
 case "$1" in -h|--help) usage; exit 0 ;; esac
 preset=$1; shift
 
-jobs=$(nproc); dry_run=0; slurm=0; seeds=""; total=""; run_dir=""; extra=()
+jobs=$(nproc); dry_run=0; slurm=0; seeds=""; total=""; run_dir=""; only_envs=""; extra=()
 cpus=""; gpus=0; time_limit="48:00:00"; partition=""
 while [ $# -gt 0 ]; do
   case "$1" in
@@ -29,6 +30,7 @@ while [ $# -gt 0 ]; do
     --seeds) seeds=${2:?--seeds needs a value}; shift 2 ;;
     --total-timesteps) total=${2:?--total-timesteps needs a value}; shift 2 ;;
     --run-dir) run_dir=${2:?--run-dir needs a value}; shift 2 ;;
+    --envs) only_envs=${2:?--envs needs a value}; shift 2 ;;
     --cpus) cpus=${2:?--cpus needs a value}; shift 2 ;;
     --gpus) gpus=${2:?--gpus needs a value}; shift 2 ;;
     --time) time_limit=${2:?--time needs a value}; shift 2 ;;
@@ -54,6 +56,7 @@ case "$preset" in
          default_total=128; preset_flags=(--num-steps 64 --num-minibatches 2 --update-epochs 1) ;;
   *) die "unknown preset '$preset' (choose from: paper-procgen, paper-dmc, paper-pybullet, smoke)" ;;
 esac
+[ -z "$only_envs" ] || IFS=, read -r -a envs <<< "$only_envs"
 seeds=${seeds:-$default_seeds}
 total=${total:-$default_total}
 run_dir=${run_dir:-runs/$preset}

@@ -1,0 +1,204 @@
+"""The paper's figures and a results table from the TensorBoard logs of a sweep.
+
+    python scripts/plot.py RUNS_DIR --out DIR [--final-fraction 0.1] [--reps 2000]
+
+Run folders are named <env>__<method>__<seed> (scripts/sweep.sh) or
+<env>__<exp-name>__<method>__<seed>__<time> (the training scripts' default).
+Per environment and metric (train return, test return where logged, policy
+loss, value loss) it writes DIR/<env>__<metric>.png: the mean across seeds
+(line) and the standard deviation (shaded) of each method, each seed's curve
+first averaged into --bins bins of environment steps. DIR/all.png is a grid of
+all of them. DIR/results.md and DIR/results.csv hold the final return per
+method and environment (each seed's mean over the last --final-fraction of its
+episodes): mean +- std across seeds, the interquartile mean with a 95%
+stratified-bootstrap confidence interval, and the probability that BAE
+improves on each baseline (rliable).
+"""
+
+import argparse
+import csv
+import os
+import sys
+from collections import defaultdict
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from rliable import library as rly  # noqa: E402
+from rliable import metrics  # noqa: E402
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator  # noqa: E402
+
+METRICS = {
+    "train_return": ("charts/episodic_return", "train return"),
+    "test_return": ("charts/test_episodic_return", "test return"),
+    "policy_loss": ("losses/policy_loss", "policy loss"),
+    "value_loss": ("losses/value_loss", "value loss"),
+}
+METHOD_ORDER = ["gae", "bae", "rad", "drac"]
+COLOURS = {"gae": "tab:blue", "bae": "tab:red", "rad": "tab:green", "drac": "tab:purple"}
+
+
+def parse_run_name(name):
+    """(env, method, seed) from a run folder name, or None for other folders."""
+    parts = name.split("__")
+    if len(parts) == 3:
+        env, method, seed = parts
+    elif len(parts) == 5:
+        env, _, method, seed, _ = parts
+    else:
+        return None
+    if method not in METHOD_ORDER or not seed.isdigit():
+        return None
+    return env, method, int(seed)
+
+
+def load_runs(runs_dir):
+    """{env: {method: {seed: {tag: (steps, values)}}}}"""
+    runs = defaultdict(lambda: defaultdict(dict))
+    for name in sorted(os.listdir(runs_dir)):
+        key = parse_run_name(name)
+        if key is None or not os.path.isdir(os.path.join(runs_dir, name)):
+            continue
+        acc = EventAccumulator(os.path.join(runs_dir, name), size_guidance={"scalars": 0})
+        acc.Reload()
+        tags = set(acc.Tags()["scalars"])
+        env, method, seed = key
+        runs[env][method][seed] = {
+            tag: (np.array([e.step for e in acc.Scalars(tag)]), np.array([e.value for e in acc.Scalars(tag)]))
+            for tag, _ in METRICS.values() if tag in tags
+        }
+    return runs
+
+
+def binned(steps, values, edges):
+    """Mean of the values in each step bin; a bin with none carries the previous bin's mean."""
+    index = np.clip(np.digitize(steps, edges[1:-1]), 0, len(edges) - 2)
+    sums = np.bincount(index, weights=values, minlength=len(edges) - 1)
+    counts = np.bincount(index, minlength=len(edges) - 1)
+    out = np.full(len(edges) - 1, np.nan)
+    out[counts > 0] = sums[counts > 0] / counts[counts > 0]
+    for i in range(1, len(out)):
+        if np.isnan(out[i]):
+            out[i] = out[i - 1]
+    return out
+
+
+def draw(ax, by_method, tag, label, bins):
+    seeds_data = [d[tag] for seeds in by_method.values() for d in seeds.values() if tag in d]
+    if not seeds_data:
+        return False
+    last = max(steps.max() for steps, _ in seeds_data)
+    edges = np.linspace(0, last, bins + 1)
+    centres = (edges[:-1] + edges[1:]) / 2
+    for method in [m for m in METHOD_ORDER if m in by_method]:
+        curves = [binned(*d[tag], edges) for d in by_method[method].values() if tag in d]
+        if not curves:
+            continue
+        curves = np.array(curves)
+        mean, std = np.nanmean(curves, 0), np.nanstd(curves, 0)
+        ax.plot(centres, mean, color=COLOURS[method], label=f"{method.upper()}-PPO ({len(curves)})")
+        ax.fill_between(centres, mean - std, mean + std, color=COLOURS[method], alpha=0.2)
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel(label)
+    ax.grid(alpha=0.3)
+    return True
+
+
+def final_returns(by_method, fraction):
+    """{method: [final return of each seed]}: mean of the last `fraction` of its episodes."""
+    out = {}
+    for method in [m for m in METHOD_ORDER if m in by_method]:
+        finals = []
+        for seed in sorted(by_method[method]):
+            data = by_method[method][seed].get(METRICS["train_return"][0])
+            if data is not None and len(data[1]):
+                values = data[1]
+                finals.append(float(values[-max(1, int(round(len(values) * fraction))):].mean()))
+        if finals:
+            out[method] = finals
+    return out
+
+
+def results_rows(runs, fraction, reps):
+    rows = []
+    for env in sorted(runs):
+        finals = final_returns(runs[env], fraction)
+        # rliable takes {method: [runs, tasks]}; seeds must line up, so use the common count.
+        n = min(len(v) for v in finals.values())
+        scores = {m: np.array(v[:n], dtype=float)[:, None] for m, v in finals.items()}
+        iqm, ci = rly.get_interval_estimates(scores, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=reps)
+        for method, values in finals.items():
+            row = {"env": env, "method": method, "seeds": len(values), "mean": np.mean(values),
+                   "std": np.std(values, ddof=1) if len(values) > 1 else 0.0,
+                   "iqm": float(iqm[method][0]), "iqm_ci_low": float(ci[method][0, 0]),
+                   "iqm_ci_high": float(ci[method][1, 0]), "p_bae_better": ""}
+            if method != "bae" and "bae" in scores:
+                row["p_bae_better"] = float(metrics.probability_of_improvement(scores["bae"], scores[method]))
+            rows.append(row)
+    return rows
+
+
+def write_tables(rows, out, fraction):
+    fields = ["env", "method", "seeds", "mean", "std", "iqm", "iqm_ci_low", "iqm_ci_high", "p_bae_better"]
+    with open(os.path.join(out, "results.csv"), "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=fields)
+        writer.writeheader()
+        writer.writerows(rows)
+    lines = [f"Final train return: each seed's mean over its last {fraction:.0%} of episodes.",
+             "", "| environment | method | seeds | mean +- std | IQM [95% CI] | P(BAE > method) |",
+             "|---|---|---|---|---|---|"]
+    for r in rows:
+        p = "" if r["p_bae_better"] == "" else f"{r['p_bae_better']:.2f}"
+        lines.append(f"| {r['env']} | {r['method'].upper()}-PPO | {r['seeds']} | {r['mean']:.1f} +- {r['std']:.1f} | "
+                     f"{r['iqm']:.1f} [{r['iqm_ci_low']:.1f}, {r['iqm_ci_high']:.1f}] | {p} |")
+    with open(os.path.join(out, "results.md"), "w") as f:
+        f.write("\n".join(lines) + "\n")
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("runs_dir", help="folder of run folders (a sweep's --run-dir)")
+    p.add_argument("--out", required=True, help="folder for the PNGs and the tables")
+    p.add_argument("--bins", type=int, default=50, help="step bins per curve")
+    p.add_argument("--final-fraction", type=float, default=0.1, help="share of last episodes in the final return")
+    p.add_argument("--reps", type=int, default=2000, help="bootstrap resamples for the confidence intervals")
+    args = p.parse_args()
+    if not os.path.isdir(args.runs_dir):
+        p.exit(2, f"plot.py: error: {args.runs_dir} is not a folder\n")
+    runs = load_runs(args.runs_dir)
+    if not runs:
+        p.exit(2, f"plot.py: error: no run folders named <env>__<method>__<seed> in {args.runs_dir}\n")
+    os.makedirs(args.out, exist_ok=True)
+
+    panels = [(env, key) for env in sorted(runs) for key in METRICS
+              if any(METRICS[key][0] in d for seeds in runs[env].values() for d in seeds.values())]
+    for env, key in panels:
+        fig, ax = plt.subplots(figsize=(5, 3.5))
+        draw(ax, runs[env], *METRICS[key], args.bins)
+        ax.set_title(env)
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(os.path.join(args.out, f"{env}__{key}.png"), dpi=100)
+        plt.close(fig)
+    envs = sorted(runs)
+    keys = [k for k in METRICS if any((e, k) in panels for e in envs)]
+    fig, axes = plt.subplots(len(envs), len(keys), figsize=(4 * len(keys), 3 * len(envs)), squeeze=False)
+    for i, env in enumerate(envs):
+        for j, key in enumerate(keys):
+            if draw(axes[i, j], runs[env], *METRICS[key], args.bins):
+                axes[i, j].set_title(f"{env}: {METRICS[key][1]}", fontsize=9)
+            else:
+                axes[i, j].axis("off")
+    axes[0, 0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(os.path.join(args.out, "all.png"), dpi=80)
+    plt.close(fig)
+
+    write_tables(results_rows(runs, args.final_fraction, args.reps), args.out, args.final_fraction)
+    print(f"wrote {len(panels)} figures, all.png, results.md and results.csv to {args.out}")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

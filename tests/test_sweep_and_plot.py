@@ -1,0 +1,130 @@
+"""scripts/sweep.sh and scripts/plot.py."""
+
+import csv
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from torch.utils.tensorboard import SummaryWriter
+
+from conftest import ROOT
+
+SWEEP = os.path.join(ROOT, "scripts", "sweep.sh")
+
+
+def sweep(*args, **kwargs):
+    return subprocess.run(["bash", SWEEP, *args], capture_output=True, text=True, cwd=ROOT, **kwargs)
+
+
+@pytest.mark.parametrize("preset,count,script,total", [
+    ("paper-procgen", 2 * 4 * 3, "ppo_procgen_bae.py", "25000000"),
+    ("paper-dmc", 2 * 4 * 10, "ppo_continuous_bae.py", "2000000"),
+    ("paper-pybullet", 2 * 4 * 5, "ppo_continuous_bae.py", "2000000"),
+])
+def test_dry_run_prints_one_command_per_run(preset, count, script, total):
+    result = sweep(preset, "--dry-run")
+    assert result.returncode == 0, result.stderr
+    lines = result.stdout.strip().splitlines()
+    assert len(lines) == count and all(script in line and f"--total-timesteps {total}" in line for line in lines)
+    assert len({line.split("--run-name ")[1].split()[0] for line in lines}) == count
+    assert all("--resume auto" in line for line in lines)
+
+
+def test_dry_run_options_and_extra_flags():
+    result = sweep("paper-dmc", "--dry-run", "--seeds", "2", "--total-timesteps", "300000", "--jobs", "2",
+                   "--", "--num-envs", "2")
+    lines = result.stdout.strip().splitlines()
+    assert len(lines) == 2 * 4 * 2
+    assert all("--total-timesteps 300000" in line and line.rstrip().endswith("--num-envs 2") for line in lines)
+    assert all("--num-threads 1" in line for line in lines) or os.cpu_count() > 2
+
+
+@pytest.mark.parametrize("args,message", [(["nope"], "unknown preset 'nope'"),
+                                          (["smoke", "--jobs", "0"], "--jobs must be a positive integer"),
+                                          (["smoke", "--frobnicate"], "unknown option '--frobnicate'")])
+def test_bad_input(args, message):
+    result = sweep(*args)
+    assert result.returncode == 2 and message in result.stderr
+
+
+def test_smoke_sweep_runs_in_parallel_and_skips_finished_runs(tmp_path):
+    first = sweep("smoke", "--jobs", "2", "--run-dir", str(tmp_path))
+    assert first.returncode == 0, first.stdout + first.stderr
+    assert first.stdout.count("done    ") == 4 and "all 4 runs of smoke finished" in first.stdout
+    for method in ("gae", "bae", "rad", "drac"):
+        name = f"dm_control-cartpole-three_poles-v0__{method}__1"
+        assert os.path.exists(tmp_path / "logs" / f"{name}.done")
+        assert os.listdir(tmp_path / name)
+    again = sweep("smoke", "--jobs", "2", "--run-dir", str(tmp_path))
+    assert again.returncode == 0 and again.stdout.count("skip    ") == 4 and "start" not in again.stdout
+
+
+def test_slurm_writes_a_job_array(tmp_path):
+    result = sweep("paper-pybullet", "--slurm", "--run-dir", str(tmp_path), "--cpus", "2", "--gpus", "1",
+                   "--time", "12:00:00", "--partition", "gpu", env={**os.environ, "PATH": "/usr/bin:/bin"})
+    assert result.returncode == 0, result.stderr
+    job = (tmp_path / "sweep.slurm").read_text()
+    for line in ["#SBATCH --array=0-39", "#SBATCH --cpus-per-task=2", "#SBATCH --gres=gpu:1",
+                 "#SBATCH --time=12:00:00", "#SBATCH --partition=gpu"]:
+        assert line in job
+    assert job.count("ppo_continuous_bae.py") == 40
+    syntax = subprocess.run(["bash", "-n", str(tmp_path / "sweep.slurm")], capture_output=True, text=True)
+    assert syntax.returncode == 0, syntax.stderr
+
+
+FINALS = {"gae": [10.0, 20.0, 30.0], "bae": [40.0, 50.0, 60.0], "rad": [5.0, 5.0, 5.0]}
+
+
+def write_synthetic_runs(runs_dir):
+    """20 episodes per seed: 18 of return 0, then two of the seed's final value."""
+    for env in ("envA", "envB"):
+        for method, finals in FINALS.items():
+            for seed, final in enumerate(finals, start=1):
+                writer = SummaryWriter(os.path.join(runs_dir, f"{env}__{method}__{seed}"))
+                for episode in range(20):
+                    writer.add_scalar("charts/episodic_return", 0.0 if episode < 18 else final, (episode + 1) * 100)
+                for update in range(1, 5):
+                    writer.add_scalar("losses/policy_loss", -0.01 * update, update * 500)
+                    writer.add_scalar("losses/value_loss", 1.0 / update, update * 500)
+                writer.close()
+    os.makedirs(os.path.join(runs_dir, "logs"))  # not a run folder: ignored
+
+
+def test_plot_writes_figures_and_a_table_with_the_right_numbers(tmp_path):
+    write_synthetic_runs(tmp_path / "runs")
+    out = tmp_path / "out"
+    result = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "plot.py"), str(tmp_path / "runs"),
+                             "--out", str(out), "--reps", "500"], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    for env in ("envA", "envB"):
+        for metric in ("train_return", "policy_loss", "value_loss"):
+            assert os.path.getsize(out / f"{env}__{metric}.png") > 1000
+        assert not os.path.exists(out / f"{env}__test_return.png")  # never logged
+    assert os.path.getsize(out / "all.png") > 1000
+    with open(out / "results.csv") as f:
+        rows = {(r["env"], r["method"]): r for r in csv.DictReader(f)}
+    assert len(rows) == 6
+    for (env, method), row in rows.items():
+        finals = FINALS[method]
+        assert float(row["mean"]) == pytest.approx(np.mean(finals))
+        assert float(row["std"]) == pytest.approx(np.std(finals, ddof=1))
+        assert float(row["iqm"]) == pytest.approx(np.mean(finals))  # 3 seeds: nothing is trimmed
+        assert float(row["iqm_ci_low"]) <= float(row["iqm"]) <= float(row["iqm_ci_high"])
+        assert float(row["iqm_ci_low"]) >= min(finals) and float(row["iqm_ci_high"]) <= max(finals)
+        assert row["p_bae_better"] == ("" if method == "bae" else "1.0")
+    table = (out / "results.md").read_text()
+    assert "| envA | GAE-PPO | 3 | 20.0 +- 10.0 | 20.0 [" in table
+
+
+def test_plot_refuses_a_folder_without_runs(tmp_path):
+    result = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "plot.py"), str(tmp_path),
+                             "--out", str(tmp_path / "out")], capture_output=True, text=True)
+    assert result.returncode == 2 and "no run folders" in result.stderr
+
+
+def test_envs_selects_a_subset_of_the_preset():
+    result = sweep("paper-pybullet", "--dry-run", "--envs", "HalfCheetahBulletEnv-v0", "--seeds", "3")
+    lines = result.stdout.strip().splitlines()
+    assert len(lines) == 4 * 3 and all("--env-id HalfCheetahBulletEnv-v0" in line for line in lines)
