@@ -1,11 +1,14 @@
-"""Mean and std of the return of a model saved by ppo_continuous_bae.py.
+"""Mean and std of the return of a model saved by ppo_continuous_bae.py or ppo_procgen_bae.py.
 
     python scripts/evaluate.py RUN/model.pt [--episodes 10] [--stochastic] [--seed 0]
 
-Takes a final model (--save-model) or a checkpoint. Observations are
-normalised with the statistics saved with the model, frozen; actions are the
-policy's mean (--stochastic: sampled), clipped to the action space; returns
-are raw environment rewards. No training code runs.
+Takes a final model (--save-model) or a checkpoint; returns are raw
+environment rewards, and no training code runs.
+- Continuous control: observations normalised with the statistics saved with
+  the model, frozen; the policy's mean action (--stochastic: sampled), clipped
+  to the action space.
+- Procgen: --episodes environments, one episode each, on the training levels
+  and on the full level distribution; the argmax action (--stochastic: sampled).
 """
 
 import argparse
@@ -16,29 +19,16 @@ import numpy as np
 import torch
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-from ppo_continuous_bae import Agent, make_env, register_envs  # noqa: E402
+import ppo_continuous_bae  # noqa: E402
+import ppo_procgen_bae  # noqa: E402
 
 
-def main():
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("model", help="model.pt or checkpoints/update_*.pt of a run")
-    p.add_argument("--episodes", type=int, default=10, help="episodes to average over")
-    p.add_argument("--stochastic", action="store_true", help="sample actions instead of taking the mean")
-    p.add_argument("--seed", type=int, default=0, help="seed of the evaluation episodes")
-    args = p.parse_args()
-    if args.episodes <= 0:
-        p.exit(2, f"evaluate.py: error: --episodes must be positive, got {args.episodes}\n")
-    try:
-        saved = torch.load(args.model, map_location="cpu", weights_only=False)
-        train_args, state, obs_rms = saved["args"], saved["agent"], saved["obs_rms"]
-    except Exception as e:
-        p.exit(2, f"evaluate.py: error: cannot read a model from {args.model} ({type(e).__name__})\n")
-
-    torch.manual_seed(args.seed)
-    register_envs()
-    env = make_env(train_args["env_id"])()
-    agent = Agent(int(np.prod(env.observation_space.shape)), int(np.prod(env.action_space.shape)))
-    agent.load_state_dict(state)
+def evaluate_continuous(train_args, saved, args):
+    obs_rms = saved["obs_rms"]
+    ppo_continuous_bae.register_envs()
+    env = ppo_continuous_bae.make_env(train_args["env_id"])()
+    agent = ppo_continuous_bae.Agent(int(np.prod(env.observation_space.shape)), int(np.prod(env.action_space.shape)))
+    agent.load_state_dict(saved["agent"])
     low, high = env.action_space.low, env.action_space.high
     returns = []
     with torch.inference_mode():
@@ -54,8 +44,56 @@ def main():
                 done = terminated or truncated
             returns.append(total)
     env.close()
-    print(f"{train_args['env_id']}: return {np.mean(returns):.2f} +- {np.std(returns):.2f} "
-          f"over {args.episodes} episodes ({'sampled' if args.stochastic else 'mean'} actions)")
+    return {train_args["env_id"]: returns}
+
+
+def first_episode_returns(agent, envs, stochastic):
+    """Each env's first episode, stepping all until every one has finished."""
+    obs, _ = envs.reset()
+    running, returns = np.zeros(envs.num_envs), np.full(envs.num_envs, np.nan)
+    with torch.inference_mode():
+        while np.isnan(returns).any():
+            logits = agent(torch.as_tensor(obs))[0]
+            action = torch.distributions.Categorical(logits=logits).sample() if stochastic else logits.argmax(-1)
+            obs, reward, terminated, truncated, _ = envs.step(action.numpy())
+            running += reward
+            for i in np.flatnonzero((terminated | truncated) & np.isnan(returns)):
+                returns[i] = running[i]
+    envs.close()
+    return list(returns)
+
+
+def evaluate_procgen(train_args, saved, args):
+    agent = ppo_procgen_bae.Agent(15).to(memory_format=torch.channels_last)
+    agent.load_state_dict(saved["agent"])
+    game, mode = train_args["env_id"], train_args["distribution_mode"]
+    levels = ppo_procgen_bae.ProcgenVectorEnv(args.episodes, game, train_args["num_levels"],
+                                              train_args["start_level"], mode, args.seed)
+    everything = ppo_procgen_bae.ProcgenVectorEnv(args.episodes, game, 0, 0, mode, args.seed)
+    return {f"{game} train levels": first_episode_returns(agent, levels, args.stochastic),
+            f"{game} all levels": first_episode_returns(agent, everything, args.stochastic)}
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("model", help="model.pt or checkpoints/update_*.pt of a run")
+    p.add_argument("--episodes", type=int, default=10, help="episodes to average over")
+    p.add_argument("--stochastic", action="store_true", help="sample actions instead of the mean (continuous) or argmax (Procgen) action")
+    p.add_argument("--seed", type=int, default=0, help="seed of the evaluation episodes")
+    args = p.parse_args()
+    if args.episodes <= 0:
+        p.exit(2, f"evaluate.py: error: --episodes must be positive, got {args.episodes}\n")
+    try:
+        saved = torch.load(args.model, map_location="cpu", weights_only=False)
+        train_args = saved["args"]
+    except Exception as e:
+        p.exit(2, f"evaluate.py: error: cannot read a model from {args.model} ({type(e).__name__})\n")
+
+    torch.manual_seed(args.seed)
+    evaluate = evaluate_procgen if "distribution_mode" in train_args else evaluate_continuous
+    for name, returns in evaluate(train_args, saved, args).items():
+        print(f"{name}: return {np.mean(returns):.2f} +- {np.std(returns):.2f} over {len(returns)} episodes "
+              f"({'sampled' if args.stochastic else 'greedy'} actions)")
 
 
 if __name__ == "__main__":

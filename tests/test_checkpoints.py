@@ -147,3 +147,32 @@ def test_evaluate_script_reports_mean_and_std(tmp_path):
     bad = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "evaluate.py"), str(tmp_path / "nope.pt")],
                          capture_output=True, text=True)
     assert bad.returncode == 2 and "nope.pt" in bad.stderr
+
+
+def test_procgen_sigterm_resume_save_model_and_evaluate(tmp_path):
+    """The Procgen script's checkpoints: SIGTERM, resume to the end, then the evaluation script."""
+    steps_per_update, total = 4 * 16, 4 * 16 * 40
+    cmd = [sys.executable, os.path.join(ROOT, "ppo_procgen_bae.py"), "--env-id", "starpilot", "--method", "bae",
+           "--num-envs", "4", "--num-steps", "16", "--num-minibatches", "2", "--update-epochs", "1",
+           "--num-eval-envs", "2", "--eval-every", "50", "--eval-steps", "8", "--total-timesteps", str(total),
+           "--run-dir", str(tmp_path), "--run-name", "run", "--checkpoint-every", "1"]
+    proc = start_and_wait_for_checkpoint(cmd, tmp_path, 2)
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + signal.SIGTERM, err
+    stopped_at = int(out.split("stopped after update ")[1].split(";")[0])
+    # A different --total-timesteps conflicts with the checkpoint: refused, nothing run.
+    longer = [str(2 * total) if arg == str(total) else arg for arg in cmd]
+    refused = subprocess.run([*longer, "--resume", checkpoints(tmp_path)[-1]], capture_output=True, text=True)
+    assert refused.returncode == 2 and f"--total-timesteps {2 * total} (checkpoint: {total})" in refused.stderr
+    resumed = subprocess.run([*cmd, "--resume", "auto", "--save-model", "--checkpoint-every", "0"],
+                             capture_output=True, text=True, timeout=600)
+    assert resumed.returncode == 0, resumed.stderr
+    assert logged_steps(tmp_path) == list(range(steps_per_update, total + 1, steps_per_update))
+    result = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "evaluate.py"),
+                             os.path.join(tmp_path, "run", "model.pt"), "--episodes", "2", "--stochastic"],
+                            capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr
+    lines = result.stdout.strip().splitlines()
+    assert lines[0].startswith("starpilot train levels: return ") and lines[1].startswith("starpilot all levels: ")
+    assert all("over 2 episodes (sampled actions)" in line for line in lines)
