@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import ppo_continuous_bae
-from conftest import ROOT, read_scalars
+from conftest import ROOT, read_scalars, usage_error_lines
 
 TINY = ["--num-steps", "64", "--num-minibatches", "2", "--update-epochs", "2", "--total-timesteps", "128"]
 ENVS = ["dm_control/cartpole-three_poles-v0", "HalfCheetahBulletEnv-v0", "MinitaurBulletEnv-v0"]
@@ -96,14 +96,7 @@ def test_bae_value_targets_differ(tmp_path):
     (["--aug-low", "2", "--aug-high", "1"], "--aug-low 2.0 is above --aug-high 1.0"),
 ])
 def test_bad_input_one_error_line_exit_2_before_any_env(flags, message, monkeypatch, capsys):
-    def no_env(*args, **kwargs):
-        raise AssertionError("an environment was built")
-
-    monkeypatch.setattr(ppo_continuous_bae, "make_vector_env", no_env)
-    with pytest.raises(SystemExit) as exit_info:
-        ppo_continuous_bae.main(flags)
-    assert exit_info.value.code == 2
-    err = capsys.readouterr().err.strip().splitlines()
+    err = usage_error_lines(ppo_continuous_bae.main, flags, monkeypatch, capsys, [(ppo_continuous_bae, "make_vector_env")])
     assert len(err) == 1 and message in err[0], err
 
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import ppo_procgen_bae
-from conftest import read_scalars
+from conftest import read_scalars, usage_error_lines
 
 TINY = ["--num-envs", "4", "--num-steps", "32", "--num-minibatches", "2", "--update-epochs", "1",
         "--total-timesteps", "512", "--num-eval-envs", "4", "--eval-every", "2", "--eval-steps", "100"]
@@ -105,15 +105,7 @@ def test_observations_are_uint8_nhwc_and_model_takes_them():
     (["--distribution-mode", "medium"], "invalid choice: 'medium'"),
 ])
 def test_bad_input_one_error_line_exit_2_before_any_env(flags, message, monkeypatch, capsys):
-    def no_env(*args, **kwargs):
-        raise AssertionError("an environment was built")
-
-    monkeypatch.setattr(ppo_procgen_bae, "make_train_envs", no_env)
-    monkeypatch.setattr(ppo_procgen_bae, "make_test_envs", no_env)
-    with pytest.raises(SystemExit) as exit_info:
-        ppo_procgen_bae.main(flags)
-    assert exit_info.value.code == 2
-    err = capsys.readouterr().err.strip().splitlines()
+    err = usage_error_lines(ppo_procgen_bae.main, flags, monkeypatch, capsys, [(ppo_procgen_bae, "make_train_envs"), (ppo_procgen_bae, "make_test_envs")])
     assert len(err) == 1 and message in err[0], err
 
 
