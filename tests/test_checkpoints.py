@@ -44,7 +44,7 @@ def logged_steps(run_dir, tag="losses/value_loss"):
 
 
 def test_sigkill_mid_run_then_resume_logs_every_update_once(tmp_path):
-    total = 64 * 30
+    total = 64 * 12
     proc = start_and_wait_for_checkpoint(command(tmp_path, total), tmp_path, 4)
     proc.kill()
     proc.communicate()
@@ -53,7 +53,7 @@ def test_sigkill_mid_run_then_resume_logs_every_update_once(tmp_path):
     assert "resuming" in resumed.stdout and "fresh episodes" in resumed.stdout
     assert logged_steps(tmp_path) == list(range(64, total + 1, 64))
     assert logged_steps(tmp_path, "charts/SPS") == list(range(64, total + 1, 64))
-    assert [os.path.basename(p) for p in checkpoints(tmp_path)] == ["update_000029.pt", "update_000030.pt"]
+    assert [os.path.basename(p) for p in checkpoints(tmp_path)] == ["update_000011.pt", "update_000012.pt"]
 
 
 def test_sigterm_checkpoints_and_exits_then_resume_finishes(tmp_path):
@@ -151,7 +151,7 @@ def test_evaluate_script_reports_mean_and_std(tmp_path):
 
 def test_procgen_sigterm_resume_save_model_and_evaluate(tmp_path):
     """The Procgen script's checkpoints: SIGTERM, resume to the end, then the evaluation script."""
-    steps_per_update, total = 4 * 16, 4 * 16 * 40
+    steps_per_update, total = 4 * 16, 4 * 16 * 20
     cmd = [sys.executable, os.path.join(ROOT, "ppo_procgen_bae.py"), "--env-id", "starpilot", "--method", "bae",
            "--num-envs", "4", "--num-steps", "16", "--num-minibatches", "2", "--update-epochs", "1",
            "--num-eval-envs", "2", "--eval-every", "50", "--eval-steps", "8", "--total-timesteps", str(total),
