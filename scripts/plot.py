@@ -73,7 +73,8 @@ def load_runs(runs_dir):
 
 
 def binned(steps, values, edges):
-    """Mean of the values in each step bin; a bin with none carries the previous bin's mean."""
+    """Mean of the values in each step bin; an empty bin carries the previous bin's mean, and
+    bins past the run's last step stay NaN (an unfinished run)."""
     index = np.clip(np.digitize(steps, edges[1:-1]), 0, len(edges) - 2)
     sums = np.bincount(index, weights=values, minlength=len(edges) - 1)
     counts = np.bincount(index, minlength=len(edges) - 1)
@@ -82,6 +83,7 @@ def binned(steps, values, edges):
     for i in range(1, len(out)):
         if np.isnan(out[i]):
             out[i] = out[i - 1]
+    out[edges[:-1] >= steps.max()] = np.nan
     return out
 
 
@@ -101,6 +103,7 @@ def draw(ax, by_method, tag, label, bins):
         ax.plot(centres, mean, color=COLOURS[method], label=f"{method.upper()}-PPO ({len(curves)})")
         ax.fill_between(centres, mean - std, mean + std, color=COLOURS[method], alpha=0.2)
     ax.set_xlabel("environment steps")
+    ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
     ax.set_ylabel(label)
     ax.grid(alpha=0.3)
     return True
