@@ -125,6 +125,7 @@ def final_returns(by_method, fraction):
 
 
 def results_rows(runs, fraction, reps):
+    np.random.seed(0)  # rliable's bootstrap draws from numpy's global RNG: the same table every time
     rows = []
     for env in sorted(runs):
         finals = final_returns(runs[env], fraction)
