@@ -129,9 +129,8 @@ def results_rows(runs, fraction, reps):
     rows = []
     for env in sorted(runs):
         finals = final_returns(runs[env], fraction)
-        # rliable takes {method: [runs, tasks]}; seeds must line up, so use the common count.
-        n = min(len(v) for v in finals.values())
-        scores = {m: np.array(v[:n], dtype=float)[:, None] for m, v in finals.items()}
+        # rliable takes {method: [runs, tasks]}; each method is bootstrapped over its own seeds.
+        scores = {m: np.array(v, dtype=float)[:, None] for m, v in finals.items()}
         iqm, ci = rly.get_interval_estimates(scores, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=reps)
         for method, values in finals.items():
             row = {"env": env, "method": method, "seeds": len(values), "mean": np.mean(values),
@@ -195,7 +194,7 @@ def main():
                 axes[i, j].set_title(f"{env}: {METRICS[key][1]}", fontsize=9)
             else:
                 axes[i, j].axis("off")
-    axes[0, 0].legend(fontsize=7)
+        axes[i, 0].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(os.path.join(args.out, "all.png"), dpi=80)
     plt.close(fig)

@@ -74,7 +74,8 @@ def test_slurm_writes_a_job_array(tmp_path):
     assert syntax.returncode == 0, syntax.stderr
 
 
-FINALS = {"gae": [10.0, 20.0, 30.0], "bae": [40.0, 50.0, 60.0], "rad": [5.0, 5.0, 5.0]}
+# DrAC has one seed fewer (an unfinished sweep): each method is summarised over its own seeds.
+FINALS = {"gae": [10.0, 20.0, 30.0], "bae": [40.0, 50.0, 60.0], "rad": [5.0, 5.0, 5.0], "drac": [1.0, 3.0]}
 
 
 def write_synthetic_runs(runs_dir):
@@ -105,12 +106,12 @@ def test_plot_writes_figures_and_a_table_with_the_right_numbers(tmp_path):
     assert os.path.getsize(out / "all.png") > 1000
     with open(out / "results.csv") as f:
         rows = {(r["env"], r["method"]): r for r in csv.DictReader(f)}
-    assert len(rows) == 6
+    assert len(rows) == 8 and rows["envA", "drac"]["seeds"] == "2"
     for (env, method), row in rows.items():
         finals = FINALS[method]
         assert float(row["mean"]) == pytest.approx(np.mean(finals))
         assert float(row["std"]) == pytest.approx(np.std(finals, ddof=1))
-        assert float(row["iqm"]) == pytest.approx(np.mean(finals))  # 3 seeds: nothing is trimmed
+        assert float(row["iqm"]) == pytest.approx(np.mean(finals))  # 2 or 3 seeds: nothing is trimmed
         assert float(row["iqm_ci_low"]) <= float(row["iqm"]) <= float(row["iqm_ci_high"])
         assert float(row["iqm_ci_low"]) >= min(finals) and float(row["iqm_ci_high"]) <= max(finals)
         assert row["p_bae_better"] == ("" if method == "bae" else "1.0")
