@@ -541,7 +541,7 @@ def main(argv=None):
                     with torch.no_grad():
                         old_approx_kl = (-logratio).mean()
                         approx_kl = ((ratio - 1) - logratio).mean()
-                        clipfracs.append(((ratio - 1.0).abs() > args.clip_coef).float().mean().item())
+                        clipfracs.append(((ratio - 1.0).abs() > args.clip_coef).float().mean())  # no sync per minibatch
 
                     mb_advantages = b_advantages[mb_inds]
                     if args.norm_adv:
@@ -600,7 +600,7 @@ def main(argv=None):
             writer.add_scalar("losses/entropy", entropy_loss.item(), global_step)
             writer.add_scalar("losses/old_approx_kl", old_approx_kl.item(), global_step)
             writer.add_scalar("losses/approx_kl", approx_kl.item(), global_step)
-            writer.add_scalar("losses/clipfrac", np.mean(clipfracs), global_step)
+            writer.add_scalar("losses/clipfrac", torch.stack(clipfracs).mean().item(), global_step)
             writer.add_scalar("losses/explained_variance", explained_var, global_step)
             if args.method == "drac":
                 writer.add_scalar("losses/drac_policy_reg", policy_reg.item(), global_step)
