@@ -8,9 +8,9 @@ Per environment and metric (train return, test return where logged, policy
 loss, value loss) it writes DIR/<env>__<metric>.png: the mean across seeds
 (line) and the standard deviation (shaded) of each method, each seed's curve
 first averaged into --bins bins of environment steps. DIR/all.png is a grid of
-all of them. DIR/results.md and DIR/results.csv hold the final return per
-method and environment (each seed's mean over the last --final-fraction of its
-episodes): mean +- std across seeds, the interquartile mean with a 95%
+all of them. DIR/results.md and DIR/results.csv hold the final train return (and test
+return, where logged) per method and environment (each seed's mean over the last
+--final-fraction of its episodes): mean +- std across seeds, the interquartile mean with a 95%
 stratified-bootstrap confidence interval, and the probability that BAE
 improves on each baseline (rliable).
 """
@@ -109,13 +109,13 @@ def draw(ax, by_method, tag, label, bins):
     return True
 
 
-def final_returns(by_method, fraction):
-    """{method: [final return of each seed]}: mean of the last `fraction` of its episodes."""
+def final_returns(by_method, tag, fraction):
+    """{method: [final return of each seed]}: mean of the last `fraction` of its episodes of `tag`."""
     out = {}
     for method in [m for m in METHOD_ORDER if m in by_method]:
         finals = []
         for seed in sorted(by_method[method]):
-            data = by_method[method][seed].get(METRICS["train_return"][0])
+            data = by_method[method][seed].get(tag)
             if data is not None and len(data[1]):
                 values = data[1]
                 finals.append(float(values[-max(1, int(round(len(values) * fraction))):].mean()))
@@ -127,13 +127,16 @@ def final_returns(by_method, fraction):
 def results_rows(runs, fraction, reps):
     np.random.seed(0)  # rliable's bootstrap draws from numpy's global RNG: the same table every time
     rows = []
-    for env in sorted(runs):
-        finals = final_returns(runs[env], fraction)
+    for env, key in [(env, key) for env in sorted(runs) for key in ("train_return", "test_return")]:
+        finals = final_returns(runs[env], METRICS[key][0], fraction)
+        if not finals:
+            continue
         # rliable takes {method: [runs, tasks]}; each method is bootstrapped over its own seeds.
         scores = {m: np.array(v, dtype=float)[:, None] for m, v in finals.items()}
         iqm, ci = rly.get_interval_estimates(scores, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=reps)
         for method, values in finals.items():
-            row = {"env": env, "method": method, "seeds": len(values), "mean": np.mean(values),
+            row = {"env": env, "return": key.split("_")[0], "method": method, "seeds": len(values),
+                   "mean": np.mean(values),
                    "std": np.std(values, ddof=1) if len(values) > 1 else 0.0,
                    "iqm": float(iqm[method][0]), "iqm_ci_low": float(ci[method][0, 0]),
                    "iqm_ci_high": float(ci[method][1, 0]), "p_bae_better": ""}
@@ -144,18 +147,18 @@ def results_rows(runs, fraction, reps):
 
 
 def write_tables(rows, out, fraction):
-    fields = ["env", "method", "seeds", "mean", "std", "iqm", "iqm_ci_low", "iqm_ci_high", "p_bae_better"]
+    fields = ["env", "return", "method", "seeds", "mean", "std", "iqm", "iqm_ci_low", "iqm_ci_high", "p_bae_better"]
     with open(os.path.join(out, "results.csv"), "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=fields)
         writer.writeheader()
         writer.writerows(rows)
-    lines = [f"Final train return: each seed's mean over its last {fraction:.0%} of episodes.",
-             "", "| environment | method | seeds | mean +- std | IQM [95% CI] | P(BAE > method) |",
-             "|---|---|---|---|---|---|"]
+    lines = [f"Final return (train, and test where logged): each seed's mean over its last {fraction:.0%} "
+             "of episodes.", "", "| environment | return | method | seeds | mean +- std | IQM [95% CI] | "
+             "P(BAE > method) |", "|---|---|---|---|---|---|---|"]
     for r in rows:
         p = "" if r["p_bae_better"] == "" else f"{r['p_bae_better']:.2f}"
-        lines.append(f"| {r['env']} | {r['method'].upper()}-PPO | {r['seeds']} | {r['mean']:.1f} +- {r['std']:.1f} | "
-                     f"{r['iqm']:.1f} [{r['iqm_ci_low']:.1f}, {r['iqm_ci_high']:.1f}] | {p} |")
+        lines.append(f"| {r['env']} | {r['return']} | {r['method'].upper()}-PPO | {r['seeds']} | "
+                     f"{r['mean']:.1f} +- {r['std']:.1f} | {r['iqm']:.1f} [{r['iqm_ci_low']:.1f}, {r['iqm_ci_high']:.1f}] | {p} |")
     with open(os.path.join(out, "results.md"), "w") as f:
         f.write("\n".join(lines) + "\n")
 

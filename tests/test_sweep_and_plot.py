@@ -79,13 +79,17 @@ FINALS = {"gae": [10.0, 20.0, 30.0], "bae": [40.0, 50.0, 60.0], "rad": [5.0, 5.0
 
 
 def write_synthetic_runs(runs_dir):
-    """20 episodes per seed: 18 of return 0, then two of the seed's final value."""
+    """20 episodes per seed: 18 of return 0, then two of the seed's final value. envA also logs test
+    episodes, 10 per seed: 9 of return 0, then one of half the final train value."""
     for env in ("envA", "envB"):
         for method, finals in FINALS.items():
             for seed, final in enumerate(finals, start=1):
                 writer = SummaryWriter(os.path.join(runs_dir, f"{env}__{method}__{seed}"))
                 for episode in range(20):
                     writer.add_scalar("charts/episodic_return", 0.0 if episode < 18 else final, (episode + 1) * 100)
+                for episode in range(10 if env == "envA" else 0):
+                    writer.add_scalar("charts/test_episodic_return", 0.0 if episode < 9 else final / 2,
+                                      (episode + 1) * 200)
                 for update in range(1, 5):
                     writer.add_scalar("losses/policy_loss", -0.01 * update, update * 500)
                     writer.add_scalar("losses/value_loss", 1.0 / update, update * 500)
@@ -102,13 +106,15 @@ def test_plot_writes_figures_and_a_table_with_the_right_numbers(tmp_path):
     for env in ("envA", "envB"):
         for metric in ("train_return", "policy_loss", "value_loss"):
             assert os.path.getsize(out / f"{env}__{metric}.png") > 1000
-        assert not os.path.exists(out / f"{env}__test_return.png")  # never logged
+    assert os.path.getsize(out / "envA__test_return.png") > 1000
+    assert not os.path.exists(out / "envB__test_return.png")  # never logged
     assert os.path.getsize(out / "all.png") > 1000
     with open(out / "results.csv") as f:
-        rows = {(r["env"], r["method"]): r for r in csv.DictReader(f)}
-    assert len(rows) == 8 and rows["envA", "drac"]["seeds"] == "2"
-    for (env, method), row in rows.items():
-        finals = FINALS[method]
+        rows = {(r["env"], r["return"], r["method"]): r for r in csv.DictReader(f)}
+    assert len(rows) == 12 and rows["envA", "train", "drac"]["seeds"] == "2"
+    assert ("envB", "test", "gae") not in rows
+    for (env, kind, method), row in rows.items():
+        finals = [f / 2 for f in FINALS[method]] if kind == "test" else FINALS[method]
         assert float(row["mean"]) == pytest.approx(np.mean(finals))
         assert float(row["std"]) == pytest.approx(np.std(finals, ddof=1))
         assert float(row["iqm"]) == pytest.approx(np.mean(finals))  # 2 or 3 seeds: nothing is trimmed
@@ -116,7 +122,8 @@ def test_plot_writes_figures_and_a_table_with_the_right_numbers(tmp_path):
         assert float(row["iqm_ci_low"]) >= min(finals) and float(row["iqm_ci_high"]) <= max(finals)
         assert row["p_bae_better"] == ("" if method == "bae" else "1.0")
     table = (out / "results.md").read_text()
-    assert "| envA | GAE-PPO | 3 | 20.0 +- 10.0 | 20.0 [" in table
+    assert "| envA | train | GAE-PPO | 3 | 20.0 +- 10.0 | 20.0 [" in table
+    assert "| envA | test | GAE-PPO | 3 | 10.0 +- 5.0 | 10.0 [" in table
 
 
 def test_plot_refuses_a_folder_without_runs(tmp_path):
