@@ -38,9 +38,11 @@ def main():
     if sys.argv[1:2] == ["--child"]:
         return child(sys.argv[2:])
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--updates", type=int, default=1)
-    p.add_argument("--methods", nargs="+", default=["gae", "bae", "rad", "drac"])
-    p.add_argument("--precisions", nargs="+", default=["float32", "bf16"])
+    p.add_argument("--updates", type=int, default=1, help="updates (of 64 x 256 steps) per run")
+    p.add_argument("--methods", nargs="+", default=["gae", "bae", "rad", "drac"],
+                   choices=["gae", "bae", "rad", "drac"], help="methods to time")
+    p.add_argument("--precisions", nargs="+", default=["float32", "bf16"], choices=["float32", "bf16"],
+                   help="precisions to time (bf16: --bf16 autocast)")
     args, extra = p.parse_known_args()
     extra = [f for f in extra if f != "--"]
     batch = 64 * 256
