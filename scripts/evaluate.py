@@ -1,9 +1,11 @@
 """Mean and std of the return of a model saved by ppo_continuous_bae.py or ppo_procgen_bae.py.
 
-    python scripts/evaluate.py RUN/model.pt [--episodes 10] [--stochastic] [--seed 0]
+    python scripts/evaluate.py RUN/model.pt [--episodes 10] [--stochastic] [--seed 0] [--uniform-random]
 
 Takes a final model (--save-model) or a checkpoint; returns are raw
-environment rewards, and no training code runs.
+environment rewards, and no training code runs. --uniform-random evaluates a
+uniformly random policy instead, on the model's environments and protocol: the
+floor that a short training run should be read against.
 - Continuous control: observations normalised with the statistics saved with
   the model, frozen; the policy's mean action (--stochastic: sampled), clipped
   to the action space.
@@ -30,6 +32,7 @@ def evaluate_continuous(train_args, saved, args):
     agent = ppo_continuous_bae.Agent(int(np.prod(env.observation_space.shape)), int(np.prod(env.action_space.shape)))
     agent.load_state_dict(saved["agent"])
     low, high = env.action_space.low, env.action_space.high
+    rng = np.random.default_rng(args.seed)
     returns = []
     with torch.inference_mode():
         for episode in range(args.episodes):
@@ -38,8 +41,11 @@ def evaluate_continuous(train_args, saved, args):
             while not done:
                 normalised = np.clip((obs - obs_rms["mean"]) / np.sqrt(obs_rms["var"] + 1e-8), -10, 10)
                 x = torch.as_tensor(normalised, dtype=torch.float32)[None]
-                action = agent.sample_action(x) if args.stochastic else agent.actor_mean(x)
-                obs, reward, terminated, truncated, _ = env.step(np.clip(action[0].numpy(), low, high))
+                if args.uniform_random:
+                    action = rng.uniform(low, high)
+                else:
+                    action = (agent.sample_action(x) if args.stochastic else agent.actor_mean(x))[0].numpy()
+                obs, reward, terminated, truncated, _ = env.step(np.clip(action, low, high))
                 total += float(reward)
                 done = terminated or truncated
             returns.append(total)
@@ -63,9 +69,19 @@ def first_episode_returns(agent, envs, stochastic):
     return list(returns)
 
 
+class UniformPolicy(torch.nn.Module):
+    """Equal logits for Procgen's 15 actions (sampled: uniformly random)."""
+
+    def forward(self, obs):
+        return torch.zeros(len(obs), 15), None
+
+
 def evaluate_procgen(train_args, saved, args):
-    agent = ppo_procgen_bae.Agent(15).to(memory_format=torch.channels_last)
-    agent.load_state_dict(saved["agent"])
+    if args.uniform_random:
+        agent = UniformPolicy()
+    else:
+        agent = ppo_procgen_bae.Agent(15).to(memory_format=torch.channels_last)
+        agent.load_state_dict(saved["agent"])
     game, mode = train_args["env_id"], train_args["distribution_mode"]
     levels = ppo_procgen_bae.ProcgenVectorEnv(args.episodes, game, train_args["num_levels"],
                                               train_args["start_level"], mode, args.seed)
@@ -80,6 +96,8 @@ def main():
     p.add_argument("--episodes", type=int, default=10, help="episodes to average over")
     p.add_argument("--stochastic", action="store_true", help="sample actions instead of the mean (continuous) or argmax (Procgen) action")
     p.add_argument("--seed", type=int, default=0, help="seed of the evaluation episodes")
+    p.add_argument("--uniform-random", action="store_true",
+                   help="evaluate a uniformly random policy on the model's environments instead of the model")
     args = p.parse_args()
     if args.episodes <= 0:
         p.exit(2, f"evaluate.py: error: --episodes must be positive, got {args.episodes}\n")
@@ -90,10 +108,12 @@ def main():
         p.exit(2, f"evaluate.py: error: cannot read a model from {args.model} ({type(e).__name__})\n")
 
     torch.manual_seed(args.seed)
+    args.stochastic = args.stochastic or args.uniform_random
     evaluate = evaluate_procgen if "distribution_mode" in train_args else evaluate_continuous
     for name, returns in evaluate(train_args, saved, args).items():
+        actions = "uniformly random" if args.uniform_random else "sampled" if args.stochastic else "greedy"
         print(f"{name}: return {np.mean(returns):.2f} +- {np.std(returns):.2f} over {len(returns)} episodes "
-              f"({'sampled' if args.stochastic else 'greedy'} actions)")
+              f"({actions} actions)")
 
 
 if __name__ == "__main__":

@@ -144,6 +144,16 @@ def test_evaluate_script_reports_mean_and_std(tmp_path):
     assert line.startswith("dm_control/cartpole-three_poles-v0: return ") and "over 2 episodes" in line
     mean = float(line.split("return ")[1].split(" +-")[0])
     assert 0 < mean < 1000
+    # --uniform-random ignores the weights: a model with NaN weights gives the same line.
+    saved = torch.load(os.path.join(tmp_path, "run", "model.pt"), weights_only=False)
+    saved["agent"] = {k: torch.full_like(v, float("nan")) for k, v in saved["agent"].items()}
+    torch.save(saved, tmp_path / "nan.pt")
+    uniform = [subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "evaluate.py"), str(path),
+                               "--episodes", "2", "--uniform-random"], capture_output=True, text=True)
+               for path in (os.path.join(tmp_path, "run", "model.pt"), tmp_path / "nan.pt")]
+    assert uniform[0].returncode == 0, uniform[0].stderr
+    assert uniform[0].stdout == uniform[1].stdout and "(uniformly random actions)" in uniform[0].stdout
+    assert "nan" not in uniform[0].stdout
     bad = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "evaluate.py"), str(tmp_path / "nope.pt")],
                          capture_output=True, text=True)
     assert bad.returncode == 2 and "nope.pt" in bad.stderr
@@ -176,3 +186,8 @@ def test_procgen_sigterm_resume_save_model_and_evaluate(tmp_path):
     lines = result.stdout.strip().splitlines()
     assert lines[0].startswith("starpilot train levels: return ") and lines[1].startswith("starpilot all levels: ")
     assert all("over 2 episodes (sampled actions)" in line for line in lines)
+    uniform = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "evaluate.py"),
+                              os.path.join(tmp_path, "run", "model.pt"), "--episodes", "2", "--uniform-random"],
+                             capture_output=True, text=True, timeout=600)
+    assert uniform.returncode == 0, uniform.stderr
+    assert uniform.stdout.count("over 2 episodes (uniformly random actions)") == 2
