@@ -94,7 +94,8 @@ def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("model", help="model.pt or checkpoints/update_*.pt of a run")
     p.add_argument("--episodes", type=int, default=10, help="episodes to average over")
-    p.add_argument("--stochastic", action="store_true", help="sample actions instead of the mean (continuous) or argmax (Procgen) action")
+    p.add_argument("--stochastic", action="store_true",
+                   help="sample actions instead of the mean (continuous) or argmax (Procgen) action")
     p.add_argument("--seed", type=int, default=0, help="seed of the evaluation episodes")
     p.add_argument("--uniform-random", action="store_true",
                    help="evaluate a uniformly random policy on the model's environments instead of the model")

@@ -11,8 +11,9 @@ first averaged into --bins bins of environment steps. DIR/all.png is a grid of
 all of them. DIR/results.md and DIR/results.csv hold the final train return (and test
 return, where logged) per method and environment (each seed's mean over the last
 --final-fraction of its episodes): mean +- std across seeds, the interquartile mean with a 95%
-stratified-bootstrap confidence interval, and the probability that BAE
-improves on each baseline (rliable).
+stratified-bootstrap confidence interval, the probability that BAE
+improves on each baseline (rliable), and the mean across seeds of each run's
+last logged SPS.
 """
 
 import argparse
@@ -36,6 +37,7 @@ METRICS = {
     "policy_loss": ("losses/policy_loss", "policy loss"),
     "value_loss": ("losses/value_loss", "value loss"),
 }
+SPS_TAG = "charts/SPS"
 METHOD_ORDER = ["gae", "bae", "rad", "drac"]
 COLOURS = {"gae": "tab:blue", "bae": "tab:red", "rad": "tab:green", "drac": "tab:purple"}
 
@@ -67,7 +69,7 @@ def load_runs(runs_dir):
         env, method, seed = key
         runs[env][method][seed] = {
             tag: (np.array([e.step for e in acc.Scalars(tag)]), np.array([e.value for e in acc.Scalars(tag)]))
-            for tag, _ in METRICS.values() if tag in tags
+            for tag in [t for t, _ in METRICS.values()] + [SPS_TAG] if tag in tags
         }
     return runs
 
@@ -139,7 +141,10 @@ def results_rows(runs, fraction, reps):
                    "mean": np.mean(values),
                    "std": np.std(values, ddof=1) if len(values) > 1 else 0.0,
                    "iqm": float(iqm[method][0]), "iqm_ci_low": float(ci[method][0, 0]),
-                   "iqm_ci_high": float(ci[method][1, 0]), "p_bae_better": ""}
+                   "iqm_ci_high": float(ci[method][1, 0]), "p_bae_better": "", "sps": ""}
+            sps = [d[SPS_TAG][1][-1] for d in runs[env][method].values() if SPS_TAG in d]
+            if sps:
+                row["sps"] = float(np.mean(sps))
             if method != "bae" and "bae" in scores:
                 row["p_bae_better"] = float(metrics.probability_of_improvement(scores["bae"], scores[method]))
             rows.append(row)
@@ -147,18 +152,21 @@ def results_rows(runs, fraction, reps):
 
 
 def write_tables(rows, out, fraction):
-    fields = ["env", "return", "method", "seeds", "mean", "std", "iqm", "iqm_ci_low", "iqm_ci_high", "p_bae_better"]
+    fields = ["env", "return", "method", "seeds", "mean", "std", "iqm", "iqm_ci_low", "iqm_ci_high",
+              "p_bae_better", "sps"]
     with open(os.path.join(out, "results.csv"), "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=fields)
         writer.writeheader()
         writer.writerows(rows)
     lines = [f"Final return (train, and test where logged): each seed's mean over its last {fraction:.0%} "
              "of episodes.", "", "| environment | return | method | seeds | mean +- std | IQM [95% CI] | "
-             "P(BAE > method) |", "|---|---|---|---|---|---|---|"]
+             "P(BAE > method) | SPS |", "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         p = "" if r["p_bae_better"] == "" else f"{r['p_bae_better']:.2f}"
+        sps = "" if r["sps"] == "" else f"{r['sps']:.0f}"
         lines.append(f"| {r['env']} | {r['return']} | {r['method'].upper()}-PPO | {r['seeds']} | "
-                     f"{r['mean']:.1f} +- {r['std']:.1f} | {r['iqm']:.1f} [{r['iqm_ci_low']:.1f}, {r['iqm_ci_high']:.1f}] | {p} |")
+                     f"{r['mean']:.1f} +- {r['std']:.1f} | {r['iqm']:.1f} [{r['iqm_ci_low']:.1f}, "
+                     f"{r['iqm_ci_high']:.1f}] | {p} | {sps} |")
     with open(os.path.join(out, "results.md"), "w") as f:
         f.write("\n".join(lines) + "\n")
 

@@ -93,6 +93,7 @@ def write_synthetic_runs(runs_dir):
                 for update in range(1, 5):
                     writer.add_scalar("losses/policy_loss", -0.01 * update, update * 500)
                     writer.add_scalar("losses/value_loss", 1.0 / update, update * 500)
+                    writer.add_scalar("charts/SPS", 100.0 * seed + update, update * 500)  # last: 100 seed + 4
                 writer.close()
     os.makedirs(os.path.join(runs_dir, "logs"))  # not a run folder: ignored
 
@@ -121,8 +122,9 @@ def test_plot_writes_figures_and_a_table_with_the_right_numbers(tmp_path):
         assert float(row["iqm_ci_low"]) <= float(row["iqm"]) <= float(row["iqm_ci_high"])
         assert float(row["iqm_ci_low"]) >= min(finals) and float(row["iqm_ci_high"]) <= max(finals)
         assert row["p_bae_better"] == ("" if method == "bae" else "1.0")
+        assert float(row["sps"]) == pytest.approx(np.mean([100.0 * seed + 4 for seed in range(1, len(finals) + 1)]))
     table = (out / "results.md").read_text()
-    assert "| envA | train | GAE-PPO | 3 | 20.0 +- 10.0 | 20.0 [" in table
+    assert "| envA | train | GAE-PPO | 3 | 20.0 +- 10.0 | 20.0 [10.0, 30.0] | 1.00 | 204 |" in table
     assert "| envA | test | GAE-PPO | 3 | 10.0 +- 5.0 | 10.0 [" in table
 
 
