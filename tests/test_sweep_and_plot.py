@@ -138,3 +138,13 @@ def test_envs_selects_a_subset_of_the_preset():
     result = sweep("paper-pybullet", "--dry-run", "--envs", "HalfCheetahBulletEnv-v0", "--seeds", "3")
     lines = result.stdout.strip().splitlines()
     assert len(lines) == 4 * 3 and all("--env-id HalfCheetahBulletEnv-v0" in line for line in lines)
+
+
+def test_committed_results_regenerate_from_the_committed_logs(tmp_path):
+    """docs/results/results.csv is what scripts/plot.py makes of docs/results/runs (RESULTS.md's command)."""
+    docs = os.path.join(ROOT, "docs", "results")
+    result = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "plot.py"), os.path.join(docs, "runs"),
+                             "--out", str(tmp_path)], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    with open(os.path.join(docs, "results.csv")) as committed, open(tmp_path / "results.csv") as regenerated:
+        assert list(csv.DictReader(regenerated)) == list(csv.DictReader(committed))
