@@ -1,11 +1,12 @@
 """SPS and peak memory of ppo_procgen_bae.py per method, float32 and bf16, side by side.
 
-    python scripts/bench_procgen.py [--updates 1] [--methods gae bae rad drac] [-- extra flags]
+    python scripts/bench_procgen.py [--updates 1] [--rounds 1] [--methods gae bae rad drac] [-- extra flags]
 
 Runs each (method, precision) in a fresh process at the paper's rollout shape
 (64 envs x 256 steps, 8 minibatches, 3 epochs) for --updates updates and reports
 the final SPS, peak resident memory, and ratios to gae at the same precision and
-of bf16 to float32. Targets on CPU: bae >= 0.85x gae, rad >= 0.95x gae,
+of bf16 to float32. With --rounds R the whole grid runs R times, interleaved, and
+the median SPS (and the largest peak) of each cell is reported. Targets on CPU: bae >= 0.85x gae, rad >= 0.95x gae,
 bf16 >= 1.6x float32, peak memory <= 2 GB.
 """
 
@@ -13,6 +14,7 @@ import argparse
 import json
 import os
 import resource
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -43,19 +45,29 @@ def main():
                    choices=["gae", "bae", "rad", "drac"], help="methods to time")
     p.add_argument("--precisions", nargs="+", default=["float32", "bf16"], choices=["float32", "bf16"],
                    help="precisions to time (bf16: --bf16 autocast)")
+    p.add_argument("--rounds", type=int, default=1, help="interleaved repetitions of the grid (median SPS)")
     args, extra = p.parse_known_args()
+    if args.rounds <= 0 or args.updates <= 0:
+        p.error("--rounds and --updates must be positive")
     extra = [f for f in extra if f != "--"]
     batch = 64 * 256
-    results = {}
-    for precision in args.precisions:
-        for method in args.methods:
-            flags = ["--method", method, "--total-timesteps", str(batch * args.updates),
-                     "--eval-steps", "1", "--bf16" if precision == "bf16" else "--no-bf16", *extra]
-            out = subprocess.run([sys.executable, __file__, "--child", *flags], check=True,
-                                 capture_output=True, text=True).stdout
-            results[method, precision] = json.loads(out.rsplit("RESULT ", 1)[1])
-            r = results[method, precision]
-            print(f"{method:5s} {precision:8s} {r['sps']:7.0f} SPS  peak {r['peak_gb']:.2f} GB", flush=True)
+    runs = {}
+    for _ in range(args.rounds):
+        for precision in args.precisions:
+            for method in args.methods:
+                flags = ["--method", method, "--total-timesteps", str(batch * args.updates),
+                         "--eval-steps", "1", "--bf16" if precision == "bf16" else "--no-bf16", *extra]
+                out = subprocess.run([sys.executable, __file__, "--child", *flags], check=True,
+                                     capture_output=True, text=True).stdout
+                r = json.loads(out.rsplit("RESULT ", 1)[1])
+                runs.setdefault((method, precision), []).append(r)
+                print(f"{method:5s} {precision:8s} {r['sps']:7.0f} SPS  peak {r['peak_gb']:.2f} GB", flush=True)
+    results = {key: {"sps": statistics.median(r["sps"] for r in rs), "peak_gb": max(r["peak_gb"] for r in rs)}
+               for key, rs in runs.items()}
+    if args.rounds > 1:
+        print("\nmedian of the rounds")
+        for (method, precision), r in results.items():
+            print(f"{method:5s} {precision:8s} {r['sps']:7.0f} SPS  peak {r['peak_gb']:.2f} GB")
     print("\nratios (same precision, to gae; bf16 to float32, same method)")
     for precision in args.precisions:
         for method in args.methods:
