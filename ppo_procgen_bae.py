@@ -76,8 +76,9 @@ def parse_args(argv=None):
     p.add_argument("--bae-value-target", default="mean", choices=("mean", "clean", "original"),
                    help="BAE value target: mean = A_BAE + mean_i V_i; clean = A_BAE + V_0; "
                         "original = A_GAE + mean_i V_i (the authors' released code)")
-    p.add_argument("--bae-chunk", type=int, default=2048,
-                   help="BAE: images per batched value pass after the rollout (bounds peak memory)")
+    p.add_argument("--bae-chunk", type=int, default=None,
+                   help="BAE: images per batched value pass after the rollout (default: 2048 on CUDA, 128 on "
+                        "a CPU, where large batches run slower: scripts/bench_value_pass.py)")
     p.add_argument("--update-chunk", type=int, default=None,
                    help="images per forward/backward pass in the update; gradients accumulate over the "
                         "minibatch (default: the whole minibatch; smaller bounds peak memory)")
@@ -109,7 +110,7 @@ def parse_args(argv=None):
     if args.env_id not in GAMES:
         p.error(f"unknown Procgen game '{args.env_id}' (choose from: {', '.join(GAMES)})")
     positive = ("total_timesteps", "num_envs", "num_steps", "num_minibatches", "update_epochs", "bae_num_augs",
-                "bae_chunk", "num_eval_envs", "eval_every", "eval_steps", "learning_rate")
+                "num_eval_envs", "eval_every", "eval_steps", "learning_rate")
     for name in positive:
         if getattr(args, name) <= 0:
             p.error(f"--{name.replace('_', '-')} must be positive, got {getattr(args, name)}")
@@ -128,6 +129,10 @@ def parse_args(argv=None):
     if args.total_timesteps < args.batch_size:
         p.error(f"--total-timesteps {args.total_timesteps} is less than one rollout ({args.batch_size} steps)")
     args.minibatch_size = args.batch_size // args.num_minibatches
+    if args.bae_chunk is None:
+        args.bae_chunk = 2048 if args.cuda and torch.cuda.is_available() else 128
+    elif args.bae_chunk <= 0:
+        p.error(f"--bae-chunk must be positive, got {args.bae_chunk}")
     if args.update_chunk is None:
         args.update_chunk = args.minibatch_size
     elif args.update_chunk <= 0:
@@ -154,7 +159,7 @@ def parse_args(argv=None):
 
 # Arguments that may change when a run is resumed; every other one must match.
 RESUMABLE_CHANGES = {"resume", "run_name", "run_dir", "checkpoint_every", "save_model", "cuda", "num_threads",
-                     "checkpoint"}
+                     "bae_chunk", "update_chunk", "checkpoint"}
 
 
 class CheckpointError(Exception):

@@ -5,6 +5,7 @@ import os
 
 import numpy as np
 import pytest
+import torch
 
 import ppo_procgen_bae
 from conftest import read_scalars, usage_error_lines
@@ -118,3 +119,10 @@ def test_update_chunks_accumulate_the_same_gradient(tmp_path):
     ppo_procgen_bae.main([*flags, "--run-name", "chunked", "--update-chunk", "24"])
     whole, chunked = (read_scalars(os.path.join(tmp_path, name)) for name in ("whole", "chunked"))
     assert whole["losses/explained_variance"][1][1] == pytest.approx(chunked["losses/explained_variance"][1][1], rel=1e-3)
+
+
+def test_bae_chunk_default_depends_on_the_device():
+    on_cuda = torch.cuda.is_available()
+    assert ppo_procgen_bae.parse_args([]).bae_chunk == (2048 if on_cuda else 128)
+    assert ppo_procgen_bae.parse_args(["--no-cuda"]).bae_chunk == 128
+    assert ppo_procgen_bae.parse_args(["--bae-chunk", "500"]).bae_chunk == 500
