@@ -86,8 +86,9 @@ def evaluate_procgen(train_args, saved, args):
     levels = ppo_procgen_bae.ProcgenVectorEnv(args.episodes, game, train_args["num_levels"],
                                               train_args["start_level"], mode, args.seed)
     everything = ppo_procgen_bae.ProcgenVectorEnv(args.episodes, game, 0, 0, mode, args.seed)
-    return {f"{game} train levels": first_episode_returns(agent, levels, args.stochastic),
-            f"{game} all levels": first_episode_returns(agent, everything, args.stochastic)}
+    sample = args.stochastic or args.uniform_random  # equal logits: sampling is uniform, argmax is action 0
+    return {f"{game} train levels": first_episode_returns(agent, levels, sample),
+            f"{game} all levels": first_episode_returns(agent, everything, sample)}
 
 
 def main():
@@ -109,7 +110,6 @@ def main():
         p.exit(2, f"evaluate.py: error: cannot read a model from {args.model} ({type(e).__name__})\n")
 
     torch.manual_seed(args.seed)
-    args.stochastic = args.stochastic or args.uniform_random
     evaluate = evaluate_procgen if "distribution_mode" in train_args else evaluate_continuous
     for name, returns in evaluate(train_args, saved, args).items():
         actions = "uniformly random" if args.uniform_random else "sampled" if args.stochastic else "greedy"

@@ -8,12 +8,12 @@ Per environment and metric (train return, test return where logged, policy
 loss, value loss) it writes DIR/<env>__<metric>.png: the mean across seeds
 (line) and the standard deviation (shaded) of each method, each seed's curve
 first averaged into --bins bins of environment steps. DIR/all.png is a grid of
-all of them. DIR/results.md and DIR/results.csv hold the final train return (and test
-return, where logged) per method and environment (each seed's mean over the last
---final-fraction of its episodes): mean +- std across seeds, the interquartile mean with a 95%
-stratified-bootstrap confidence interval, the probability that BAE
-improves on each baseline (rliable), and the mean across seeds of each run's
-last logged SPS.
+all of them. DIR/results.md and DIR/results.csv hold, per method and
+environment, the final train return and, where logged, test return (each
+seed's mean over the last --final-fraction of its episodes): mean +- std across
+seeds, the interquartile mean with a 95% stratified-bootstrap confidence
+interval, the probability that BAE improves on each baseline (rliable), and
+the mean across seeds of each run's last logged SPS.
 """
 
 import argparse
