@@ -81,7 +81,8 @@ def parse_args(argv=None):
                         "a CPU, where large batches run slower: scripts/bench_value_pass.py)")
     p.add_argument("--update-chunk", type=int, default=None,
                    help="images per forward/backward pass in the update; gradients accumulate over the "
-                        "minibatch (default: the whole minibatch; smaller bounds peak memory)")
+                        "minibatch (default: the whole minibatch on CUDA, 512 on a CPU, where it is faster "
+                        "and bounds peak memory)")
     p.add_argument("--drac-coef", type=float, default=0.1, help="DrAC: weight of the policy and value regularisers")
     p.add_argument("--num-eval-envs", type=int, default=64, help="test environments on the full level distribution")
     p.add_argument("--eval-every", type=int, default=4, help="evaluate on the test environments every N updates")
@@ -129,12 +130,13 @@ def parse_args(argv=None):
     if args.total_timesteps < args.batch_size:
         p.error(f"--total-timesteps {args.total_timesteps} is less than one rollout ({args.batch_size} steps)")
     args.minibatch_size = args.batch_size // args.num_minibatches
+    on_cuda = args.cuda and torch.cuda.is_available()
     if args.bae_chunk is None:
-        args.bae_chunk = 2048 if args.cuda and torch.cuda.is_available() else 128
+        args.bae_chunk = 2048 if on_cuda else 128
     elif args.bae_chunk <= 0:
         p.error(f"--bae-chunk must be positive, got {args.bae_chunk}")
     if args.update_chunk is None:
-        args.update_chunk = args.minibatch_size
+        args.update_chunk = args.minibatch_size if on_cuda else 512
     elif args.update_chunk <= 0:
         p.error(f"--update-chunk must be positive, got {args.update_chunk}")
     args.num_iterations = args.total_timesteps // args.batch_size

@@ -121,8 +121,10 @@ def test_update_chunks_accumulate_the_same_gradient(tmp_path):
     assert whole["losses/explained_variance"][1][1] == pytest.approx(chunked["losses/explained_variance"][1][1], rel=1e-3)
 
 
-def test_bae_chunk_default_depends_on_the_device():
+def test_chunk_defaults_depend_on_the_device():
     on_cuda = torch.cuda.is_available()
-    assert ppo_procgen_bae.parse_args([]).bae_chunk == (2048 if on_cuda else 128)
-    assert ppo_procgen_bae.parse_args(["--no-cuda"]).bae_chunk == 128
-    assert ppo_procgen_bae.parse_args(["--bae-chunk", "500"]).bae_chunk == 500
+    default, cpu = ppo_procgen_bae.parse_args([]), ppo_procgen_bae.parse_args(["--no-cuda"])
+    assert (default.bae_chunk, default.update_chunk) == ((2048, 2048) if on_cuda else (128, 512))
+    assert (cpu.bae_chunk, cpu.update_chunk) == (128, 512)
+    given = ppo_procgen_bae.parse_args(["--bae-chunk", "500", "--update-chunk", "100"])
+    assert (given.bae_chunk, given.update_chunk) == (500, 100)
