@@ -55,6 +55,7 @@ def reference_sps(env_id, updates):
     import torch
 
     from ppo_continuous_bae import Agent, make_env, register_envs
+    from scripts.bench_advantage import loop_gae
 
     register_envs()
     gamma, lam, num_steps, epochs, minibatch, clip_coef, ent_coef, lr = 0.99, 0.95, 2048, 10, 64, 0.2, 0.0, 3e-4
@@ -90,13 +91,7 @@ def reference_sps(env_id, updates):
             next_obs = torch.tensor(next_obs_np, dtype=torch.float32)
             next_done = torch.tensor(np.logical_or(terminated, truncated), dtype=torch.float32)
         with torch.no_grad():
-            next_value = agent.get_value(next_obs)
-            advantages, last = torch.zeros_like(rewards), 0
-            for t in reversed(range(num_steps)):
-                not_done = 1.0 - (next_done if t == num_steps - 1 else dones[t + 1])
-                bootstrap = next_value if t == num_steps - 1 else values[t + 1]
-                delta = rewards[t] + gamma * bootstrap * not_done - values[t]
-                advantages[t] = last = delta + gamma * lam * not_done * last
+            advantages = loop_gae(rewards, values, dones, agent.get_value(next_obs), next_done, gamma, lam)
             returns = advantages + values
         b_obs, b_actions = obs.reshape(-1, obs_dim), actions.reshape(-1, act_dim)
         b_logprobs, b_adv, b_returns, b_values = (x.reshape(-1) for x in (logprobs, advantages, returns, values))
