@@ -1,8 +1,9 @@
 """PPO with GAE, BAE, RAD or DrAC on continuous control (DeepMind Control, PyBullet).
 
 One file, in the order it runs: arguments, environments, agent, rollout,
-advantage, update, logging. ``--method`` switches the one place where the
-methods differ; see README.md.
+advantage, update, logging. ``--method`` changes four places, each marked
+``[method]``: BAE's augmented values and its advantages and targets, RAD's
+augmented minibatch, DrAC's regulariser; see README.md.
 """
 
 import argparse
@@ -15,6 +16,7 @@ import io
 import os
 import random
 import signal
+import subprocess
 import sys
 import time
 import types
@@ -90,6 +92,9 @@ def parse_args(argv=None):
     p.add_argument("--torch-deterministic", action=argparse.BooleanOptionalAction, default=True,
                    help="torch.backends.cudnn.deterministic")
     p.add_argument("--num-threads", type=int, default=1, help="torch CPU threads (1 suits a 64-64 MLP)")
+    p.add_argument("--compile", action=argparse.BooleanOptionalAction, default=True,
+                   help="torch.compile the minibatch step (needs a C compiler on a CPU; inductor caches the "
+                        "compiled code, so later runs start faster); --no-compile runs it eagerly")
     p.add_argument("--exp-name", default=os.path.basename(__file__)[: -len(".py")], help="experiment name")
     p.add_argument("--run-dir", default="runs", help="TensorBoard logs go to <run-dir>/<run name>")
     p.add_argument("--run-name", default=None,
@@ -151,11 +156,22 @@ def parse_args(argv=None):
 
 # Arguments that may change when a run is resumed; every other one must match.
 RESUMABLE_CHANGES = {"resume", "run_name", "run_dir", "checkpoint_every", "save_model", "cuda", "num_threads",
-                     "checkpoint"}
+                     "checkpoint", "git_commit", "compile"}
 
 
 class CheckpointError(Exception):
     pass
+
+
+def git_commit():
+    """The commit of this file's checkout, with '-dirty' if tracked files changed; None outside git."""
+    def git(*command):
+        return subprocess.run(["git", "-C", os.path.dirname(os.path.abspath(__file__)), *command],
+                              capture_output=True, text=True, check=True).stdout.strip()
+    try:
+        return git("rev-parse", "HEAD") + ("-dirty" if git("status", "--porcelain", "--untracked-files=no") else "")
+    except (OSError, subprocess.CalledProcessError):
+        return None
 
 
 def save_atomically(obj, path):
@@ -302,7 +318,8 @@ class NormalizeObservationReward(gym.vector.VectorWrapper):
 
     def normalize_obs(self, obs):
         self.obs_rms.update(obs)
-        return np.clip((obs - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + self.epsilon), -self.clip, self.clip)
+        normalised = (obs - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + self.epsilon)
+        return np.clip(normalised, -self.clip, self.clip).astype(np.float32)
 
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
@@ -363,10 +380,112 @@ class Agent(nn.Module):
         mean = self.actor_mean(x)
         return Normal(mean, self.actor_logstd.expand_as(mean).exp(), validate_args=False)
 
-    def sample_action(self, x):
-        """The rollout's only network call; log-probs and values come batched after it."""
-        mean = self.actor_mean(x)
-        return mean + self.actor_logstd.exp() * torch.randn_like(mean)
+
+
+class NumpyActor:
+    """A snapshot of the actor for the rollout, in numpy: one observation through the 64-64
+    mean MLP costs a few microseconds in numpy against about 30 in torch, whose per-op
+    dispatch outweighs the arithmetic at this size. Taken afresh before every rollout."""
+
+    def __init__(self, agent):
+        self.layers = [(layer.weight.detach().cpu().numpy().T.copy(), layer.bias.detach().cpu().numpy().copy())
+                       for layer in agent.actor_mean if isinstance(layer, nn.Linear)]
+        self.std = agent.actor_logstd.detach().exp().cpu().numpy()[0]
+
+    def mean(self, obs):
+        (w1, b1), (w2, b2), (w3, b3) = self.layers  # mlp(): Linear, Tanh, Linear, Tanh, Linear
+        return np.tanh(np.tanh(obs @ w1 + b1) @ w2 + b2) @ w3 + b3
+
+    def sample(self, obs, rng):
+        """a ~ N(mean(obs), std^2) for float32 observations [N, D]; float32 actions [N, A]."""
+        mean = self.mean(obs)
+        return mean + self.std * rng.standard_normal(mean.shape, dtype=np.float32)
+
+
+# PPO update, one minibatch: loss, gradients, gradient clipping and Adam in one function, so that
+# torch.compile (--compile) makes them one graph. At 64-64 MLPs the eager update is per-op
+# overhead, not arithmetic: about 1.2 ms per minibatch eager against 0.3 ms compiled here.
+
+
+def ppo_loss(agent, mb, args):
+    """CleanRL's PPO loss on a minibatch dict of [B, ...] tensors, plus DrAC's regularisers."""
+    dist, newvalue = agent.get_dist(mb["obs"]), agent.get_value(mb["obs"])
+    newlogprob = dist.log_prob(mb["actions"]).sum(-1)
+    entropy = dist.entropy().sum(-1)
+    logratio = newlogprob - mb["logprobs"]
+    ratio = logratio.exp()
+
+    mb_advantages = mb["advantages"]
+    if args.norm_adv:
+        mb_advantages = (mb_advantages - mb_advantages.mean()) / (mb_advantages.std() + 1e-8)
+    pg_loss1 = -mb_advantages * ratio
+    pg_loss2 = -mb_advantages * torch.clamp(ratio, 1 - args.clip_coef, 1 + args.clip_coef)
+    pg_loss = torch.max(pg_loss1, pg_loss2).mean()
+
+    if args.clip_vloss:
+        v_loss_unclipped = (newvalue - mb["returns"]) ** 2
+        v_clipped = mb["values"] + torch.clamp(newvalue - mb["values"], -args.clip_coef, args.clip_coef)
+        v_loss_clipped = (v_clipped - mb["returns"]) ** 2
+        v_loss = 0.5 * torch.max(v_loss_unclipped, v_loss_clipped).mean()
+    else:
+        v_loss = 0.5 * ((newvalue - mb["returns"]) ** 2).mean()
+
+    entropy_loss = entropy.mean()
+    loss = pg_loss - args.ent_coef * entropy_loss + v_loss * args.vf_coef
+    stats = {"policy_loss": pg_loss, "value_loss": v_loss, "entropy": entropy_loss}
+
+    if args.method == "drac":  # [method] DrAC's regulariser
+        # G_pi = -log pi(a'|f(s)), a' ~ pi(.|s) (mb["drac_noise"] draws it); G_V = 0.5 (V(f(s)) - sg V(s))^2.
+        sampled = (dist.mean + dist.stddev * mb["drac_noise"]).detach()
+        stats["drac_policy_reg"] = -agent.get_dist(mb["drac_obs"]).log_prob(sampled).sum(-1).mean()
+        stats["drac_value_reg"] = 0.5 * ((agent.get_value(mb["drac_obs"]) - newvalue.detach()) ** 2).mean()
+        loss = loss + args.drac_coef * (stats["drac_policy_reg"] + stats["drac_value_reg"])
+
+    with torch.no_grad():
+        stats["old_approx_kl"] = (-logratio).mean()
+        stats["approx_kl"] = ((ratio - 1) - logratio).mean()
+        stats["clipfrac"] = ((ratio - 1.0).abs() > args.clip_coef).float().mean()
+    stats["loss"] = loss
+    return loss, stats
+
+
+def adam_(params, grads, state, lr, beta1=0.9, beta2=0.999, eps=1e-5):
+    """Adam in place, the update torch.optim.Adam makes (Kingma & Ba 2015, Algorithm 1)."""
+    state["step"] += 1
+    bias_correction1 = 1 - beta1 ** state["step"]
+    bias_correction2_sqrt = (1 - beta2 ** state["step"]).sqrt()
+    for param, grad, exp_avg, exp_avg_sq in zip(params, grads, state["exp_avg"], state["exp_avg_sq"]):
+        exp_avg.lerp_(grad, 1 - beta1)
+        exp_avg_sq.mul_(beta2).addcmul_(grad, grad, value=1 - beta2)
+        param.sub_(lr / bias_correction1 * exp_avg / (exp_avg_sq.sqrt() / bias_correction2_sqrt + eps))
+
+
+def minibatch_step(agent, adam_state, lr, batch, mb_inds, args):
+    """One gradient step on the minibatch mb_inds of batch: PPO loss, gradients, clip_grad_norm_'s
+    scaling to max_grad_norm, Adam."""
+    params = list(agent.parameters())
+    loss, stats = ppo_loss(agent, {name: tensor[mb_inds] for name, tensor in batch.items()}, args)
+    grads = torch.autograd.grad(loss, params)
+    with torch.no_grad():
+        total_norm = torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g) for g in grads]))
+        clip = torch.clamp(args.max_grad_norm / (total_norm + 1e-6), max=1.0)
+        adam_(params, [g * clip for g in grads], adam_state, lr)
+    return {name: value.detach() for name, value in stats.items()}
+
+
+def compile_minibatch_step(device):
+    """minibatch_step as one graph: on CUDA replayed as a CUDA graph, on a CPU with its kernels
+    called from C++ rather than Python (cpp_wrapper)."""
+    torch._dynamo.config.trace_autograd_ops = True  # torch.autograd.grad inside the graph
+    if device.type == "cuda":
+        return torch.compile(minibatch_step, mode="reduce-overhead")
+    return torch.compile(minibatch_step, options={"cpp_wrapper": True})
+
+
+def new_adam_state(agent):
+    return {"step": torch.zeros((), device=agent.actor_logstd.device),
+            "exp_avg": [torch.zeros_like(p) for p in agent.parameters()],
+            "exp_avg_sq": [torch.zeros_like(p) for p in agent.parameters()]}
 
 
 def main(argv=None):
@@ -382,20 +501,27 @@ def main(argv=None):
                                  per_sample=args.aug_per_sample, std=args.aug_std)
 
     checkpoint = vars(args).pop("checkpoint")
+    args.git_commit = git_commit()  # logged with the hyperparameters: one code version per comparison
     envs = make_vector_env(args.env_id, args.num_envs, args.gamma)
     obs_dim = int(np.prod(envs.single_observation_space.shape))
     act_dim = int(np.prod(envs.single_action_space.shape))
     envs.single_action_space.seed(args.seed)
     agent = Agent(obs_dim, act_dim).to(device)
-    optimizer = torch.optim.Adam(agent.parameters(), lr=args.learning_rate, eps=1e-5, fused=True)
+    adam_state = new_adam_state(agent)
+    learning_rate = torch.tensor(float(args.learning_rate), device=device)  # a tensor: annealing recompiles nothing
+    step_fn = compile_minibatch_step(device) if args.compile else minibatch_step
+    if args.compile and device.type == "cuda":  # CUDA graphs replay in place: the optimiser state keeps its address
+        for tensor in [adam_state["step"], *adam_state["exp_avg"], *adam_state["exp_avg_sq"]]:
+            torch._dynamo.mark_static_address(tensor)
+    action_rng = np.random.default_rng(args.seed)  # the rollout's action noise
 
+    # Rollout storage on the host (the rollout's actor runs in numpy), copied to the device once per rollout.
     T, N = args.num_steps, args.num_envs
-    obs = torch.zeros((T, N, obs_dim), device=device)
-    actions = torch.zeros((T, N, act_dim), device=device)
-    rewards_host = np.zeros((T, N), dtype=np.float32)  # copied to the device once per rollout
+    obs_host = np.zeros((T, N, obs_dim), dtype=np.float32)
+    actions_host = np.zeros((T, N, act_dim), dtype=np.float32)
+    rewards_host = np.zeros((T, N), dtype=np.float32)
     dones_host = np.zeros((T, N), dtype=np.float32)
-    action_low = torch.as_tensor(envs.single_action_space.low, device=device)
-    action_high = torch.as_tensor(envs.single_action_space.high, device=device)
+    action_low, action_high = envs.single_action_space.low, envs.single_action_space.high
     recent_returns = deque(maxlen=20)
     first_iteration, global_step = 1, 0
 
@@ -404,7 +530,10 @@ def main(argv=None):
     last_checkpoint = None
     if checkpoint is not None:
         agent.load_state_dict(checkpoint["agent"])
-        optimizer.load_state_dict(checkpoint["optimizer"])
+        for name in ("exp_avg", "exp_avg_sq"):
+            for tensor, saved in zip(adam_state[name], checkpoint["adam"][name]):
+                tensor.copy_(saved)
+        adam_state["step"].copy_(checkpoint["adam"]["step"])
         vars(envs.obs_rms).update(checkpoint["obs_rms"])
         vars(envs.return_rms).update(checkpoint["return_rms"])
         random.setstate(checkpoint["rng"]["python"])
@@ -413,10 +542,14 @@ def main(argv=None):
         if device.type == "cuda" and checkpoint["rng"]["cuda"] is not None:
             torch.cuda.set_rng_state_all(checkpoint["rng"]["cuda"])
         aug_generator.set_state(checkpoint["rng"]["aug"])
+        action_rng.bit_generator.state = checkpoint["rng"]["action"]
         recent_returns.extend(checkpoint["recent_returns"])
         first_iteration, global_step = checkpoint["iteration"] + 1, checkpoint["global_step"]
         print(f"resuming {run_path} after update {checkpoint['iteration']} (step {global_step}); "
               f"the environments start fresh episodes")
+        if checkpoint["args"].get("git_commit") != args.git_commit:
+            print(f"warning: the checkpoint was written by commit {checkpoint['args'].get('git_commit')}, "
+                  f"this code is {args.git_commit}", file=sys.stderr)
     # On resume, TensorBoard drops what the killed run logged after its checkpoint.
     writer = SummaryWriter(run_path, purge_step=global_step + 1 if checkpoint else None)
     if checkpoint is None:
@@ -429,11 +562,11 @@ def main(argv=None):
         path = os.path.join(checkpoint_dir, f"update_{iteration:06d}.pt")
         save_atomically({
             "args": vars(args), "iteration": iteration, "global_step": global_step,
-            "agent": agent.state_dict(), "optimizer": optimizer.state_dict(),
+            "agent": agent.state_dict(), "adam": adam_state,
             "obs_rms": dict(vars(envs.obs_rms)), "return_rms": dict(vars(envs.return_rms)),
             "rng": {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state(),
                     "cuda": torch.cuda.get_rng_state_all() if device.type == "cuda" else None,
-                    "aug": aug_generator.get_state()},
+                    "aug": aug_generator.get_state(), "action": action_rng.bit_generator.state},
             "recent_returns": list(recent_returns),
         }, path)
         for old in sorted(glob.glob(os.path.join(checkpoint_dir, "update_*.pt")))[:-2]:
@@ -453,42 +586,42 @@ def main(argv=None):
     previous_handlers = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
 
     start_time, start_step = time.time(), global_step
-    next_obs_np, _ = envs.reset(seed=args.seed + first_iteration - 1)
-    next_obs = torch.as_tensor(next_obs_np, dtype=torch.float32, device=device)
-    next_done_host = np.zeros(N, dtype=np.float32)
+    next_obs, _ = envs.reset(seed=args.seed + first_iteration - 1)
+    next_done = np.zeros(N, dtype=np.float32)
 
     try:
         for iteration in range(first_iteration, args.num_iterations + 1):
             lr = args.learning_rate * (1.0 - (iteration - 1.0) / args.num_iterations if args.anneal_lr else 1.0)
-            optimizer.param_groups[0]["lr"] = lr
+            learning_rate.fill_(lr)
+
+            # Rollout: the actor on the host, one numpy pass per step, storage preallocated.
+            actor = NumpyActor(agent)
+            for step in range(T):
+                global_step += N
+                obs_host[step] = next_obs
+                dones_host[step] = next_done
+                actions_host[step] = actor.sample(next_obs, action_rng)
+                # The env sees the action clipped to its bounds; PPO learns from the sample.
+                next_obs, reward, terminations, truncations, infos = envs.step(
+                    np.minimum(np.maximum(actions_host[step], action_low), action_high))
+                rewards_host[step] = reward
+                next_done = np.logical_or(terminations, truncations).astype(np.float32)
+                if "episode" in infos:
+                    for i in np.flatnonzero(infos["_episode"]):
+                        recent_returns.append(infos["episode"]["r"][i])
+                        writer.add_scalar("charts/episodic_return", infos["episode"]["r"][i], global_step)
+                        writer.add_scalar("charts/episodic_length", infos["episode"]["l"][i], global_step)
 
             with torch.inference_mode():
-                # Rollout: one actor pass per step, no autograd, storage preallocated.
-                for step in range(T):
-                    global_step += N
-                    obs[step] = next_obs
-                    dones_host[step] = next_done_host
-                    action = agent.sample_action(next_obs)
-                    actions[step] = action
-                    # The env sees the action clipped to its bounds; PPO learns from the sample.
-                    next_obs_np, reward, terminations, truncations, infos = envs.step(
-                        torch.clamp(action, action_low, action_high).cpu().numpy())
-                    next_obs = torch.as_tensor(next_obs_np, dtype=torch.float32, device=device)
-                    rewards_host[step] = reward
-                    next_done_host = np.logical_or(terminations, truncations).astype(np.float32)
-                    if "episode" in infos:
-                        for i in np.flatnonzero(infos["_episode"]):
-                            recent_returns.append(infos["episode"]["r"][i])
-                            writer.add_scalar("charts/episodic_return", infos["episode"]["r"][i], global_step)
-                            writer.add_scalar("charts/episodic_length", infos["episode"]["l"][i], global_step)
-
+                obs = torch.as_tensor(obs_host, device=device)
+                actions = torch.as_tensor(actions_host, device=device)
                 rewards = torch.as_tensor(rewards_host, device=device)
                 dones = torch.as_tensor(dones_host, device=device)
-                next_done = torch.as_tensor(next_done_host, device=device)
+                last_done = torch.as_tensor(next_done, device=device)
                 # Old log-probs and values in one batched pass, with the rollout's parameters.
                 logprobs = agent.get_dist(obs).log_prob(actions).sum(-1)
-                clean = torch.cat((obs, next_obs[None]))  # [T+1, N, D]
-                if args.method == "bae":
+                clean = torch.cat((obs, torch.as_tensor(next_obs, device=device)[None]))  # [T+1, N, D]
+                if args.method == "bae":  # [method] BAE values augmented copies of the rollout
                     # Algorithm 1, line 9: M augmented copies of every observation of the rollout,
                     # valued in the same pass as the clean ones. Used nowhere else.
                     copies = augment(clean.expand(args.bae_num_augs, -1, -1, -1).reshape(-1, obs_dim), aug_generator)
@@ -498,113 +631,66 @@ def main(argv=None):
                     value_sets = agent.get_value(clean)[None]  # [1, T+1, N]
                 values, next_value = value_sets[0, :T], value_sets[0, T]
 
-                # Advantages: the only place BAE differs from GAE (Algorithm 1, line 10).
-                if args.method == "bae":
+                # Advantages (Algorithm 1, line 10).
+                if args.method == "bae":  # [method] BAE's advantages (Eq. 3-5) and value targets
                     mean_values = value_sets[:, :T].mean(0)
-                    advantages = bae(rewards, value_sets[:, :T], dones, value_sets[:, T], next_done,
+                    advantages = bae(rewards, value_sets[:, :T], dones, value_sets[:, T], last_done,
                                      args.gamma, args.gae_lambda)
                     if args.bae_value_target == "mean":
                         returns = advantages + mean_values
                     elif args.bae_value_target == "clean":
                         returns = advantages + values
                     else:
-                        returns = gae(rewards, values, dones, next_value, next_done,
+                        returns = gae(rewards, values, dones, next_value, last_done,
                                       args.gamma, args.gae_lambda) + mean_values
                     writer.add_scalar("charts/bae_value_gap", (value_sets[1:, :T] - values).abs().mean().item(), global_step)
                 else:
-                    advantages = gae(rewards, values, dones, next_value, next_done, args.gamma, args.gae_lambda)
+                    advantages = gae(rewards, values, dones, next_value, last_done, args.gamma, args.gae_lambda)
                     returns = advantages + values
 
-            b_obs = obs.reshape(-1, obs_dim)
-            b_actions = actions.reshape(-1, act_dim)
-            b_logprobs = logprobs.reshape(-1)
-            b_advantages = advantages.reshape(-1)
-            b_returns = returns.reshape(-1)
-            b_values = values.reshape(-1)
+            batch = {"obs": obs.reshape(-1, obs_dim), "actions": actions.reshape(-1, act_dim),
+                     "logprobs": logprobs.reshape(-1), "advantages": advantages.reshape(-1),
+                     "returns": returns.reshape(-1), "values": values.reshape(-1)}
 
             # PPO update
             clipfracs = []
             for epoch in range(args.update_epochs):
                 b_inds = torch.randperm(args.batch_size, device=device)
+                # Augmentations are drawn for the whole batch once per epoch (each observation is used
+                # once per epoch, so each use still gets a fresh transformation): one call, not one per minibatch.
+                epoch_batch = dict(batch)
+                if args.method == "rad":  # [method] RAD trains on augmented observations
+                    epoch_batch["obs"] = augment(batch["obs"], aug_generator)
+                if args.method == "drac":  # [method] DrAC's regulariser: f(s), and the noise that draws a' ~ pi(.|s)
+                    epoch_batch["drac_obs"] = augment(batch["obs"], aug_generator)
+                    epoch_batch["drac_noise"] = torch.randn_like(batch["actions"])
                 for start in range(0, args.batch_size, args.minibatch_size):
                     mb_inds = b_inds[start:start + args.minibatch_size]
-                    mb_obs = b_obs[mb_inds]
-                    if args.method == "rad":
-                        mb_obs = augment(mb_obs, aug_generator)
-                    dist = agent.get_dist(mb_obs)
-                    newvalue = agent.get_value(mb_obs)
-                    newlogprob = dist.log_prob(b_actions[mb_inds]).sum(-1)
-                    entropy = dist.entropy().sum(-1)
-                    logratio = newlogprob - b_logprobs[mb_inds]
-                    ratio = logratio.exp()
-
-                    with torch.no_grad():
-                        old_approx_kl = (-logratio).mean()
-                        approx_kl = ((ratio - 1) - logratio).mean()
-                        clipfracs.append(((ratio - 1.0).abs() > args.clip_coef).float().mean())  # no sync per minibatch
-
-                    mb_advantages = b_advantages[mb_inds]
-                    if args.norm_adv:
-                        mb_advantages = (mb_advantages - mb_advantages.mean()) / (mb_advantages.std() + 1e-8)
-
-                    pg_loss1 = -mb_advantages * ratio
-                    pg_loss2 = -mb_advantages * torch.clamp(ratio, 1 - args.clip_coef, 1 + args.clip_coef)
-                    pg_loss = torch.max(pg_loss1, pg_loss2).mean()
-
-                    if args.clip_vloss:
-                        v_loss_unclipped = (newvalue - b_returns[mb_inds]) ** 2
-                        v_clipped = b_values[mb_inds] + torch.clamp(
-                            newvalue - b_values[mb_inds], -args.clip_coef, args.clip_coef)
-                        v_loss_clipped = (v_clipped - b_returns[mb_inds]) ** 2
-                        v_loss = 0.5 * torch.max(v_loss_unclipped, v_loss_clipped).mean()
-                    else:
-                        v_loss = 0.5 * ((newvalue - b_returns[mb_inds]) ** 2).mean()
-
-                    entropy_loss = entropy.mean()
-                    loss = pg_loss - args.ent_coef * entropy_loss + v_loss * args.vf_coef
-
-                    if args.method == "drac":
-                        # DrAC: G_pi = -log pi(a'|f(s)), a' ~ pi(.|s); G_V = 0.5 (V(f(s)) - sg V(s))^2.
-                        aug_obs = augment(mb_obs, aug_generator)
-                        policy_reg = -agent.get_dist(aug_obs).log_prob(dist.sample()).sum(-1).mean()
-                        value_reg = 0.5 * ((agent.get_value(aug_obs) - newvalue.detach()) ** 2).mean()
-                        loss = loss + args.drac_coef * (policy_reg + value_reg)
-
-                    if not torch.isfinite(loss):
-                        terms = {"policy_loss": pg_loss, "value_loss": v_loss, "entropy": entropy_loss}
-                        if args.method == "drac":
-                            terms.update(drac_policy_reg=policy_reg, drac_value_reg=value_reg)
-                        bad = [name for name, value in terms.items() if not torch.isfinite(value)]
+                    stats = step_fn(agent, adam_state, learning_rate, epoch_batch, mb_inds, args)
+                    clipfracs.append(stats["clipfrac"])  # no sync per minibatch
+                    if not torch.isfinite(stats["loss"]):
+                        bad = [name for name, value in stats.items() if name != "loss" and not torch.isfinite(value)]
                         raise SystemExit(f"ppo_continuous_bae.py: error: non-finite {', '.join(bad)} at update "
                                          f"{iteration}; stopped, last good checkpoint: {last_checkpoint}")
-                    optimizer.zero_grad()
-                    loss.backward()
-                    nn.utils.clip_grad_norm_(agent.parameters(), args.max_grad_norm, foreach=True)
-                    optimizer.step()
 
-                if args.target_kl is not None and approx_kl > args.target_kl:
+                if args.target_kl is not None and stats["approx_kl"] > args.target_kl:
                     break
 
             if not all(torch.isfinite(param).all() for param in agent.parameters()):
                 raise SystemExit(f"ppo_continuous_bae.py: error: non-finite parameters after update {iteration}; "
                                  f"stopped, last good checkpoint: {last_checkpoint}")
 
-            y_pred, y_true = b_values.cpu().numpy(), b_returns.cpu().numpy()
+            y_pred, y_true = batch["values"].cpu().numpy(), batch["returns"].cpu().numpy()
             var_y = np.var(y_true)
             explained_var = np.nan if var_y == 0 else 1 - np.var(y_true - y_pred) / var_y
 
             sps = int((global_step - start_step) / (time.time() - start_time))
             writer.add_scalar("charts/learning_rate", lr, global_step)
-            writer.add_scalar("losses/value_loss", v_loss.item(), global_step)
-            writer.add_scalar("losses/policy_loss", pg_loss.item(), global_step)
-            writer.add_scalar("losses/entropy", entropy_loss.item(), global_step)
-            writer.add_scalar("losses/old_approx_kl", old_approx_kl.item(), global_step)
-            writer.add_scalar("losses/approx_kl", approx_kl.item(), global_step)
+            for name in ("value_loss", "policy_loss", "entropy", "old_approx_kl", "approx_kl") + (
+                    ("drac_policy_reg", "drac_value_reg") if args.method == "drac" else ()):
+                writer.add_scalar(f"losses/{name}", stats[name].item(), global_step)
             writer.add_scalar("losses/clipfrac", torch.stack(clipfracs).mean().item(), global_step)
             writer.add_scalar("losses/explained_variance", explained_var, global_step)
-            if args.method == "drac":
-                writer.add_scalar("losses/drac_policy_reg", policy_reg.item(), global_step)
-                writer.add_scalar("losses/drac_value_reg", value_reg.item(), global_step)
             writer.add_scalar("charts/SPS", sps, global_step)
             recent_return = f"{np.mean(recent_returns):.1f}" if recent_returns else "n/a"
             print(f"update {iteration}/{args.num_iterations}  step {global_step}  SPS {sps}  "

@@ -12,6 +12,7 @@ import io
 import os
 import random
 import signal
+import subprocess
 import sys
 import time
 from collections import deque
@@ -161,11 +162,22 @@ def parse_args(argv=None):
 
 # Arguments that may change when a run is resumed; every other one must match.
 RESUMABLE_CHANGES = {"resume", "run_name", "run_dir", "checkpoint_every", "save_model", "cuda", "num_threads",
-                     "bae_chunk", "update_chunk", "checkpoint"}
+                     "bae_chunk", "update_chunk", "checkpoint", "git_commit"}
 
 
 class CheckpointError(Exception):
     pass
+
+
+def git_commit():
+    """The commit of this file's checkout, with '-dirty' if tracked files changed; None outside git."""
+    def git(*command):
+        return subprocess.run(["git", "-C", os.path.dirname(os.path.abspath(__file__)), *command],
+                              capture_output=True, text=True, check=True).stdout.strip()
+    try:
+        return git("rev-parse", "HEAD") + ("-dirty" if git("status", "--porcelain", "--untracked-files=no") else "")
+    except (OSError, subprocess.CalledProcessError):
+        return None
 
 
 def save_atomically(obj, path):
@@ -336,6 +348,7 @@ def main(argv=None):
     augment = augmentations.make(args.aug, "image")
 
     checkpoint = vars(args).pop("checkpoint")
+    args.git_commit = git_commit()  # logged with the hyperparameters: one code version per comparison
     first_iteration, global_step = (1, 0) if checkpoint is None else (checkpoint["iteration"] + 1,
                                                                        checkpoint["global_step"])
     # A resumed run starts fresh episodes: procgen can only be seeded when it is built.
@@ -371,6 +384,9 @@ def main(argv=None):
         recent_returns.extend(checkpoint["recent_returns"])
         print(f"resuming {run_path} after update {checkpoint['iteration']} (step {global_step}); "
               f"the environments start fresh episodes")
+        if checkpoint["args"].get("git_commit") != args.git_commit:
+            print(f"warning: the checkpoint was written by commit {checkpoint['args'].get('git_commit')}, "
+                  f"this code is {args.git_commit}", file=sys.stderr)
     # On resume, TensorBoard drops what the killed run logged after its checkpoint.
     writer = SummaryWriter(run_path, purge_step=global_step + 1 if checkpoint else None)
     if checkpoint is None:

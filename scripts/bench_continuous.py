@@ -1,16 +1,27 @@
-"""SPS of the four methods of ppo_continuous_bae.py, side by side, with ratios to gae.
+"""Steady-state SPS of ppo_continuous_bae.py's four methods beside its environment alone.
 
-    python scripts/bench_continuous.py [--env-id ID] [--updates 3] [--rounds 2]
+    python scripts/bench_continuous.py [--env-ids ID [ID ...]] [--updates 4] [--rounds 3]
+                                       [--baseline-script PATH] [-- extra flags for the script]
 
-Each run is a fresh process at the default hyperparameters (1 env, 2048 steps,
-10 epochs, 32 minibatches) for --updates updates; the methods are interleaved
---rounds times so that a slow spell of a shared machine hits them alike, and the
-median SPS per method is reported. Each round also times a straightforward
-CleanRL-style PPO loop on the same environment and network (`--reference`, in a
-fresh process): gymnasium's per-env normalisation wrappers, actor and critic
-with their log-probs on every step under no_grad, a Python GAE loop, plain Adam,
-torch's default threads. Targets: bae and rad at least 0.95x gae, gae 1.5x the
-reference.
+Every measurement is a fresh process at the default hyperparameters (1 env,
+2048 steps, 10 epochs, 32 minibatches), and one round runs them all in turn, so
+that a slow spell of a shared machine hits them alike; the median over
+--rounds is reported. Rows:
+- environment only: the script's own make_vector_env (normalisation included)
+  stepped with random actions drawn in advance, no agent;
+- gae, bae, rad, drac: training for --updates updates; steady-state SPS is
+  timed from the end of the first update to the end of the last (so any
+  compilation is left out), and "start" is the time from launch to the end of
+  the first update (imports, environment, compilation, one update);
+- reference: a straightforward CleanRL-style PPO loop on the same environment
+  and network, in this file: gymnasium's per-env normalisation wrappers, actor
+  and critic with their log-probs on every step under no_grad, a Python GAE
+  loop, plain Adam, torch's default threads;
+- --baseline-script: `--method gae` of another copy of the script (e.g. an
+  earlier commit's, to show before and after side by side).
+Targets (issue on the learner's cost): gae at least 0.70 of the environment
+alone on Cartpole Three Poles and 0.80 on HalfCheetah; bae >= 0.97x gae,
+rad >= 0.95x.
 """
 
 import argparse
@@ -19,37 +30,37 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
-from tests.conftest import read_scalars  # noqa: E402
 
 METHODS = ("gae", "bae", "rad", "drac")
+ENV_IDS = ("dm_control/cartpole-three_poles-v0", "HalfCheetahBulletEnv-v0")
+STEPS_PER_UPDATE = 2048
 
 
-def env_alone_sps(env_id, steps=3000):
-    """The environment stepped with random actions, no wrappers, no agent."""
-    import time
+def env_only_sps(env_id, updates):
+    """The script's environment stack stepped with random actions drawn beforehand."""
+    import numpy as np
 
-    import gymnasium as gym
-
-    from ppo_continuous_bae import make_env, register_envs
+    from ppo_continuous_bae import make_vector_env, register_envs
 
     register_envs()
-    env = make_env(env_id)()
-    env.reset(seed=0)
+    envs = make_vector_env(env_id, 1, 0.99)
+    space = envs.single_action_space
+    actions = np.random.default_rng(0).uniform(space.low, space.high, (STEPS_PER_UPDATE * updates, 1, space.shape[0]))
+    envs.reset(seed=0)
+    for action in actions[:STEPS_PER_UPDATE]:  # as the training runs, the first update's worth is not timed
+        envs.step(action)
     start = time.perf_counter()
-    for _ in range(steps):
-        _, _, terminated, truncated, _ = env.step(env.action_space.sample())
-        if terminated or truncated:
-            env.reset()
-    return steps / (time.perf_counter() - start)
+    for action in actions[STEPS_PER_UPDATE:]:
+        envs.step(action)
+    return STEPS_PER_UPDATE * (updates - 1) / (time.perf_counter() - start)
 
 
 def reference_sps(env_id, updates):
-    """SPS of a CleanRL-style PPO loop (same network and hyperparameters as the script's defaults)."""
-    import time
-
+    """Steady-state SPS of a CleanRL-style PPO loop (the script's network and default hyperparameters)."""
     import gymnasium as gym
     import numpy as np
     import torch
@@ -76,8 +87,9 @@ def reference_sps(env_id, updates):
     logprobs, rewards, dones, values = (torch.zeros(num_steps, 1) for _ in range(4))
     next_obs = torch.tensor(envs.reset(seed=0)[0], dtype=torch.float32)
     next_done = torch.zeros(1)
-    start = time.perf_counter()
     for update in range(updates):
+        if update == 1:
+            start = time.perf_counter()
         optimizer.param_groups[0]["lr"] = lr * (1.0 - update / updates)
         for step in range(num_steps):
             obs[step], dones[step] = next_obs, next_done
@@ -109,50 +121,78 @@ def reference_sps(env_id, updates):
                 loss.backward()
                 torch.nn.utils.clip_grad_norm_(agent.parameters(), 0.5)
                 optimizer.step()
-    return num_steps * updates / (time.perf_counter() - start)
+    return num_steps * (updates - 1) / (time.perf_counter() - start)
 
 
-def sps_of_reference(env_id, updates):
-    out = subprocess.run([sys.executable, __file__, "--reference", "--env-id", env_id, "--updates", str(updates)],
+def sps_in_subprocess(mode, env_id, updates):
+    out = subprocess.run([sys.executable, __file__, mode, "--env-ids", env_id, "--updates", str(updates)],
                          check=True, capture_output=True, text=True).stdout
-    return float(out.rsplit("REFERENCE ", 1)[1])
+    return float(out.rsplit("SPS ", 1)[1]), None
 
 
-def sps_of_run(env_id, method, updates, run_dir, extra):
+def sps_of_run(script, env_id, method, updates, run_dir, extra):
+    """(steady-state SPS, seconds from launch to the end of the first update) of one training run."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
     name = f"{method}-{len(os.listdir(run_dir))}"
-    subprocess.run(
-        [sys.executable, os.path.join(ROOT, "ppo_continuous_bae.py"), "--env-id", env_id, "--method", method,
-         "--total-timesteps", str(2048 * updates), "--run-dir", run_dir, "--run-name", name, *extra],
-        check=True, stdout=subprocess.DEVNULL,
-    )
-    return read_scalars(os.path.join(run_dir, name))["charts/SPS"][-1][1]
+    launched = time.time()
+    subprocess.run([sys.executable, script, "--env-id", env_id, "--method", method,
+                    "--total-timesteps", str(STEPS_PER_UPDATE * updates), "--run-dir", run_dir, "--run-name", name,
+                    *extra], check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    accumulator = EventAccumulator(os.path.join(run_dir, name), size_guidance={"scalars": 0})
+    accumulator.Reload()
+    events = accumulator.Scalars("charts/SPS")
+    steady = (events[-1].step - events[0].step) / (events[-1].wall_time - events[0].wall_time)
+    return steady, events[0].wall_time - launched
 
 
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--env-id", default="dm_control/cartpole-three_poles-v0")
-    p.add_argument("--updates", type=int, default=3, help="updates (of 2048 steps) per run")
-    p.add_argument("--rounds", type=int, default=2, help="interleaved repetitions of the four methods")
+    p.add_argument("--env-ids", nargs="+", default=list(ENV_IDS), help="environments, one table each")
+    p.add_argument("--updates", type=int, default=4, help="updates (of 2048 steps) per run; the first is not timed")
+    p.add_argument("--rounds", type=int, default=3, help="interleaved repetitions of every row")
+    p.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS, help="methods to time")
+    p.add_argument("--baseline-script", default=None,
+                   help="another copy of ppo_continuous_bae.py whose --method gae is timed alongside")
+    p.add_argument("--env-only", action="store_true", help="time only the environment stack, in this process")
     p.add_argument("--reference", action="store_true", help="time only the CleanRL-style loop, in this process")
     args, extra = p.parse_known_args()
-    if args.reference:
-        print(f"REFERENCE {reference_sps(args.env_id, args.updates)}")
+    if args.updates < 2 or args.rounds < 1:
+        p.error("--updates must be at least 2 and --rounds at least 1")
+    if args.env_only or args.reference:
+        sps = (env_only_sps if args.env_only else reference_sps)(args.env_ids[0], args.updates)
+        print(f"SPS {sps}")
         return
-    sps = {m: [] for m in (*METHODS, "reference")}
-    with tempfile.TemporaryDirectory() as run_dir:
-        for _ in range(args.rounds):
-            for method in METHODS:
-                sps[method].append(sps_of_run(args.env_id, method, args.updates, run_dir, extra))
-            sps["reference"].append(sps_of_reference(args.env_id, args.updates))
-    base = statistics.median(sps["gae"])
-    alone = env_alone_sps(args.env_id)
-    print(f"{args.env_id}, {args.updates} updates x 2048 steps, {args.rounds} rounds, median SPS")
-    for method in sps:
-        med = statistics.median(sps[method])
-        runs = ", ".join(f"{s:.0f}" for s in sps[method])
-        print(f"  {method:9s} {med:7.0f} SPS  {med / base:5.2f}x gae   (runs: {runs})")
-    print(f"  gae runs at {base / statistics.median(sps['reference']):.2f}x the CleanRL-style loop")
-    print(f"  environment alone (random actions): {alone:.0f} SPS; gae runs at {base / alone:.2f}x of it")
+    if extra and extra[0] == "--":
+        extra = extra[1:]
+    rows = {"environment only": lambda env_id, _: sps_in_subprocess("--env-only", env_id, args.updates)}
+    script = os.path.join(ROOT, "ppo_continuous_bae.py")
+    for method in args.methods:
+        rows[method] = lambda env_id, run_dir, m=method: sps_of_run(script, env_id, m, args.updates, run_dir, extra)
+    if args.baseline_script:
+        rows["gae (baseline)"] = lambda env_id, run_dir: sps_of_run(
+            os.path.abspath(args.baseline_script), env_id, "gae", args.updates, run_dir, [])
+    rows["reference"] = lambda env_id, _: sps_in_subprocess("--reference", env_id, args.updates)
+
+    for env_id in args.env_ids:
+        results = {row: [] for row in rows}
+        with tempfile.TemporaryDirectory() as run_dir:
+            for _ in range(args.rounds):
+                for row, measure in rows.items():
+                    results[row].append(measure(env_id, run_dir))
+        alone = statistics.median(sps for sps, _ in results["environment only"])
+        gae = statistics.median(sps for sps, _ in results["gae"]) if "gae" in results else None
+        print(f"{env_id}: {args.updates} updates x {STEPS_PER_UPDATE} steps per run (the first not timed), "
+              f"{args.rounds} rounds, median steady-state SPS")
+        print(f"  {'row':18s} {'SPS':>7s} {'x env':>6s} {'x gae':>6s} {'start s':>8s}   runs")
+        for row, measured in results.items():
+            sps = statistics.median(s for s, _ in measured)
+            starts = [start for _, start in measured if start is not None]
+            start = f"{statistics.median(starts):8.1f}" if starts else f"{'':8s}"
+            vs_gae = f"{sps / gae:6.2f}" if gae else f"{'':6s}"
+            runs = ", ".join(f"{s:.0f}" for s, _ in measured)
+            print(f"  {row:18s} {sps:7.0f} {sps / alone:6.2f} {vs_gae} {start}   ({runs})")
+        sys.stdout.flush()
 
 
 if __name__ == "__main__":

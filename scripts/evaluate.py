@@ -44,7 +44,7 @@ def evaluate_continuous(train_args, saved, args):
                 if args.uniform_random:
                     action = rng.uniform(low, high)
                 else:
-                    action = (agent.sample_action(x) if args.stochastic else agent.actor_mean(x))[0].numpy()
+                    action = (agent.get_dist(x).sample() if args.stochastic else agent.actor_mean(x))[0].numpy()
                 obs, reward, terminated, truncated, _ = env.step(np.clip(action, low, high))
                 total += float(reward)
                 done = terminated or truncated

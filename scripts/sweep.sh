@@ -2,17 +2,20 @@
 # Run a grid of methods x environments x seeds, locally or as a Slurm job array.
 #
 #   scripts/sweep.sh PRESET [--jobs N] [--dry-run] [--slurm] [--seeds S] [--total-timesteps T] [--envs A,B]
-#                    [--run-dir DIR] [--cpus C] [--gpus G] [--time HH:MM:SS] [--partition P] [-- extra flags]
+#                    [--methods M,N] [--run-dir DIR] [--cpus C] [--gpus G] [--time HH:MM:SS] [--partition P]
+#                    [-- extra flags]
 #
 # Presets: paper-procgen, paper-dmc, paper-pybullet (the paper's grids) and smoke (a tiny grid);
-# --envs runs a comma-separated subset of environments with the preset's script and settings.
-# Each run is named <env>__<method>__<seed> under --run-dir (default runs/PRESET), logs to
-# <run-dir>/logs/<name>.log and is marked <run-dir>/logs/<name>.done when it finishes, so a
+# --envs and --methods run comma-separated subsets with the preset's script and settings. Runs go
+# environment by environment, seed by seed: every method's seed 1 before any seed 2, so that a
+# partial sweep stays balanced. Each run is named <env>__<method>__<seed> under --run-dir
+# (default runs/PRESET), logs to <run-dir>/logs/<name>.log and is marked
+# <run-dir>/logs/<name>.done when it finishes, so a
 # stopped sweep started again skips finished runs and resumes the others from their checkpoints
 # (--resume auto).
 set -euo pipefail
 
-usage() { sed -n '2,13p' "$0" | sed 's/^# \{0,1\}//'; }
+usage() { sed -n '2,15p' "$0" | sed 's/^# \{0,1\}//'; }
 die() { echo "sweep.sh: error: $*" >&2; exit 2; }
 
 root=$(cd "$(dirname "$0")/.." && pwd)
@@ -20,7 +23,7 @@ root=$(cd "$(dirname "$0")/.." && pwd)
 case "$1" in -h|--help) usage; exit 0 ;; esac
 preset=$1; shift
 
-jobs=$(nproc); dry_run=0; slurm=0; seeds=""; total=""; run_dir=""; only_envs=""; extra=()
+jobs=$(nproc); dry_run=0; slurm=0; seeds=""; total=""; run_dir=""; only_envs=""; only_methods=""; extra=()
 cpus=""; gpus=0; time_limit="48:00:00"; partition=""
 while [ $# -gt 0 ]; do
   case "$1" in
@@ -31,6 +34,7 @@ while [ $# -gt 0 ]; do
     --total-timesteps) total=${2:?--total-timesteps needs a value}; shift 2 ;;
     --run-dir) run_dir=${2:?--run-dir needs a value}; shift 2 ;;
     --envs) only_envs=${2:?--envs needs a value}; shift 2 ;;
+    --methods) only_methods=${2:?--methods needs a value}; shift 2 ;;
     --cpus) cpus=${2:?--cpus needs a value}; shift 2 ;;
     --gpus) gpus=${2:?--gpus needs a value}; shift 2 ;;
     --time) time_limit=${2:?--time needs a value}; shift 2 ;;
@@ -57,6 +61,13 @@ case "$preset" in
   *) die "unknown preset '$preset' (choose from: paper-procgen, paper-dmc, paper-pybullet, smoke)" ;;
 esac
 [ -z "$only_envs" ] || IFS=, read -r -a envs <<< "$only_envs"
+if [ -n "$only_methods" ]; then
+  IFS=, read -r -a chosen <<< "$only_methods"
+  for method in "${chosen[@]}"; do
+    [[ " ${methods[*]} " == *" $method "* ]] || die "unknown method '$method' (choose from: ${methods[*]})"
+  done
+  methods=("${chosen[@]}")
+fi
 seeds=${seeds:-$default_seeds}
 total=${total:-$default_total}
 run_dir=${run_dir:-runs/$preset}
@@ -70,8 +81,8 @@ threads=$(( $(nproc) / jobs )); [ "$threads" -ge 1 ] || threads=1
 
 names=(); commands=()
 for env in "${envs[@]}"; do
-  for method in "${methods[@]}"; do
-    for seed in $(seq 1 "$seeds"); do
+  for seed in $(seq 1 "$seeds"); do
+    for method in "${methods[@]}"; do
       name="${env//\//-}__${method}__${seed}"
       cmd=("$python" "$root/$script" --env-id "$env" --method "$method" --seed "$seed"
            --total-timesteps "$total" --run-dir "$run_dir" --run-name "$name" --resume auto

@@ -8,11 +8,16 @@ import sys
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
+from scipy import stats
 
 import ppo_continuous_bae
 from conftest import ROOT, read_scalars, usage_error_lines
 
-TINY = ["--num-steps", "64", "--num-minibatches", "2", "--update-epochs", "2", "--total-timesteps", "128"]
+# Tiny runs skip torch.compile (a compile per run would dominate them); the compiled update is
+# checked against an eager reference below, and one tiny run trains with it.
+TINY = ["--num-steps", "64", "--num-minibatches", "2", "--update-epochs", "2", "--total-timesteps", "128",
+        "--no-compile"]
 ENVS = ["dm_control/cartpole-three_poles-v0", "HalfCheetahBulletEnv-v0", "MinitaurBulletEnv-v0"]
 LOSSES = ["losses/value_loss", "losses/policy_loss", "losses/entropy", "losses/approx_kl",
           "losses/clipfrac", "charts/SPS", "charts/learning_rate"]
@@ -34,6 +39,109 @@ def test_every_method_trains_and_logs_finite_scalars(tmp_path, env_id, method):
         assert all(math.isfinite(v) for _, v in scalars[tag]), tag
     if method == "bae":
         assert all(v > 0 for _, v in scalars["charts/bae_value_gap"])
+
+
+def test_compiled_tiny_run_trains(tmp_path):
+    scalars = train(tmp_path, "--method", "drac", "--compile")
+    assert [step for step, _ in scalars["losses/drac_policy_reg"]] == [64, 128]
+    assert all(math.isfinite(v) for _, v in scalars["losses/value_loss"])
+
+
+def reference_epoch(agent, batch, order, minibatch_size, args, drac_obs, drac_noise):
+    """One PPO epoch written plainly: CleanRL's loss, loss.backward(), clip_grad_norm_, torch.optim.Adam."""
+    optimizer = torch.optim.Adam(agent.parameters(), lr=args.learning_rate, eps=1e-5)
+    for start in range(0, len(order), minibatch_size):
+        idx = order[start:start + minibatch_size]
+        obs, actions = batch["obs"][idx], batch["actions"][idx]
+        mean = agent.actor_mean(obs)
+        dist = torch.distributions.Normal(mean, agent.actor_logstd.expand_as(mean).exp())
+        value = agent.critic(obs).squeeze(-1)
+        logratio = dist.log_prob(actions).sum(-1) - batch["logprobs"][idx]
+        ratio = logratio.exp()
+        adv = batch["advantages"][idx]
+        adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+        pg_loss = torch.max(-adv * ratio, -adv * torch.clamp(ratio, 1 - args.clip_coef, 1 + args.clip_coef)).mean()
+        old_value, target = batch["values"][idx], batch["returns"][idx]
+        clipped = old_value + torch.clamp(value - old_value, -args.clip_coef, args.clip_coef)
+        v_loss = 0.5 * torch.max((value - target) ** 2, (clipped - target) ** 2).mean()
+        loss = pg_loss - args.ent_coef * dist.entropy().sum(-1).mean() + args.vf_coef * v_loss
+        if args.method == "drac":
+            sampled = (mean + dist.stddev * drac_noise[idx]).detach()
+            aug_mean = agent.actor_mean(drac_obs[idx])
+            aug_dist = torch.distributions.Normal(aug_mean, agent.actor_logstd.expand_as(aug_mean).exp())
+            policy_reg = -aug_dist.log_prob(sampled).sum(-1).mean()
+            value_reg = 0.5 * ((agent.critic(drac_obs[idx]).squeeze(-1) - value.detach()) ** 2).mean()
+            loss = loss + args.drac_coef * (policy_reg + value_reg)
+        optimizer.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(agent.parameters(), args.max_grad_norm)
+        optimizer.step()
+
+
+@pytest.mark.parametrize("compiled", [False, True], ids=["eager", "compiled"])
+@pytest.mark.parametrize("method", ["gae", "drac"])
+def test_update_path_matches_an_eager_reference(method, compiled):
+    """The script's minibatch step, over one epoch of a rollout-shaped batch in a fixed order,
+    leaves the same parameters as a plain eager PPO epoch."""
+    args = ppo_continuous_bae.parse_args(["--method", method, "--num-steps", "512"])
+    torch.manual_seed(0)
+    batch_size, obs_dim, act_dim = 512, 15, 3
+    agent = ppo_continuous_bae.Agent(obs_dim, act_dim)
+    with torch.no_grad():
+        agent.actor_logstd.fill_(-0.5)
+        obs = torch.randn(batch_size, obs_dim)
+        mean = agent.actor_mean(obs)
+        actions = mean + 0.6 * torch.randn_like(mean)
+        batch = {"obs": obs, "actions": actions,
+                 "logprobs": agent.get_dist(obs).log_prob(actions).sum(-1) + 0.1 * torch.randn(batch_size),
+                 "advantages": torch.randn(batch_size), "returns": torch.randn(batch_size),
+                 "values": agent.get_value(obs) + 0.3 * torch.randn(batch_size)}
+    drac_obs, drac_noise = obs * (0.6 + 0.6 * torch.rand_like(obs)), torch.randn_like(actions)
+    order = torch.randperm(batch_size)
+    initial = {name: param.detach().clone() for name, param in agent.named_parameters()}
+    reference = ppo_continuous_bae.Agent(obs_dim, act_dim)
+    reference.load_state_dict(agent.state_dict())
+    reference_epoch(reference, batch, order, args.minibatch_size, args, drac_obs, drac_noise)
+
+    step = (ppo_continuous_bae.compile_minibatch_step(torch.device("cpu")) if compiled
+            else ppo_continuous_bae.minibatch_step)
+    adam_state = ppo_continuous_bae.new_adam_state(agent)
+    if method == "drac":
+        batch.update(drac_obs=drac_obs, drac_noise=drac_noise)
+    for start in range(0, batch_size, args.minibatch_size):
+        step(agent, adam_state, torch.tensor(args.learning_rate), batch, order[start:start + args.minibatch_size], args)
+    for (name, param), expected in zip(agent.named_parameters(), reference.parameters()):
+        torch.testing.assert_close(param.detach(), expected.detach(), rtol=0, atol=1e-5, msg=name)
+        assert (expected - initial[name]).abs().max() > 1e-3, f"{name} did not move"
+    assert adam_state["step"].item() == batch_size // args.minibatch_size
+
+
+def test_rollout_actor_samples_the_agents_gaussian():
+    torch.manual_seed(0)
+    agent = ppo_continuous_bae.Agent(5, 2)
+    with torch.no_grad():
+        agent.actor_logstd.copy_(torch.tensor([[-1.0, 0.3]]))
+        for layer in agent.actor_mean:
+            if isinstance(layer, torch.nn.Linear):
+                layer.weight.normal_()  # a mean far from zero, unlike the initial policy's
+    actor = ppo_continuous_bae.NumpyActor(agent)
+    obs = np.random.default_rng(0).standard_normal((4, 5)).astype(np.float32)
+    with torch.no_grad():
+        expected_mean = agent.actor_mean(torch.as_tensor(obs)).numpy()
+    np.testing.assert_allclose(actor.mean(obs), expected_mean, rtol=1e-5, atol=1e-6)
+    assert np.abs(expected_mean).max() > 0.5
+
+    samples = np.stack([actor.sample(obs, np.random.default_rng(seed)) for seed in range(4000)])  # [S, 4, 2]
+    assert samples.dtype == np.float32 and samples.shape == (4000, 4, 2)
+    std = np.exp([-1.0, 0.3])
+    z = (samples - expected_mean) / std
+    for i in range(4):
+        for j in range(2):
+            assert stats.kstest(z[:, i, j], "norm").pvalue > 1e-3, (i, j)
+    # A fixed seed gives the same actions; another seed other actions.
+    first = actor.sample(obs, np.random.default_rng(7))
+    np.testing.assert_array_equal(first, actor.sample(obs, np.random.default_rng(7)))
+    assert not np.array_equal(first, actor.sample(obs, np.random.default_rng(8)))
 
 
 class ShortEpisodes(gym.Env):
