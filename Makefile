@@ -3,7 +3,7 @@ VENV ?= .venv
 PYTHON ?= python3
 PY := $(VENV)/bin/python
 
-.PHONY: setup train test bench clean
+.PHONY: setup train test test-fast bench clean
 
 $(VENV)/.installed: requirements.txt
 	$(PYTHON) -m venv $(VENV)
@@ -19,6 +19,10 @@ train: setup
 
 test: setup
 	$(PY) -m pytest -q tests
+
+# The tests without the end-to-end training runs (marked slow): under a minute.
+test-fast: setup
+	$(PY) -m pytest -q -m "not slow" tests
 
 bench: setup
 	$(PY) scripts/bench_advantage.py

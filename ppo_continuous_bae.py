@@ -33,6 +33,9 @@ from torch.utils.tensorboard import SummaryWriter
 import augmentations
 from advantage import bae, gae
 
+PROG = "ppo_continuous_bae.py"
+RETURN_WINDOW = 20  # episodes whose mean return each update prints
+
 METHODS = ("gae", "bae", "rad", "drac")
 # Paper, Sec. IV-A: amplitude-scaling range per method.
 DEFAULT_AUG_RANGE = {"bae": (0.8, 1.4), "rad": (0.6, 1.2), "drac": (0.6, 1.2), "gae": (0.6, 1.2)}
@@ -45,9 +48,14 @@ class OneLineErrorParser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
 
 
+def usage_error(message):
+    """Bad input found after parsing (an unknown environment, a checkpoint): the parser's error line."""
+    OneLineErrorParser(prog=PROG).error(message)
+
+
 def parse_args(argv=None):
     p = OneLineErrorParser(
-        prog="ppo_continuous_bae.py",
+        prog=PROG,
         description=__doc__.splitlines()[0],
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
@@ -134,21 +142,6 @@ def parse_args(argv=None):
         augmentations.make(args.aug, "vector")
     except ValueError as e:
         p.error(str(e))
-    register_envs()
-    if args.env_id not in gym.registry:
-        close = difflib.get_close_matches(args.env_id, list(gym.registry), n=3)
-        hint = f"; did you mean {' or '.join(close)}?" if close else ""
-        p.error(f"unknown environment id '{args.env_id}'{hint}")
-    args.checkpoint = None
-    if args.resume is not None:
-        try:
-            args.checkpoint = find_checkpoint(args)
-        except CheckpointError as e:
-            p.error(str(e))
-        if args.checkpoint is not None:
-            args.run_name = args.checkpoint["args"]["run_name"]
-    if args.run_name is None:
-        args.run_name = f"{args.env_id.replace('/', '-')}__{args.exp_name}__{args.method}__{args.seed}__{int(time.time())}"
     return args
 
 
@@ -156,7 +149,7 @@ def parse_args(argv=None):
 
 # Arguments that may change when a run is resumed; every other one must match.
 RESUMABLE_CHANGES = {"resume", "run_name", "run_dir", "checkpoint_every", "save_model", "cuda", "num_threads",
-                     "checkpoint", "git_commit", "compile"}
+                     "git_commit"} | {"compile"}  # this script's own: how the same update runs
 
 
 class CheckpointError(Exception):
@@ -488,8 +481,27 @@ def new_adam_state(agent):
             "exp_avg_sq": [torch.zeros_like(p) for p in agent.parameters()]}
 
 
+def resolve_run(args):
+    """The checkpoint to resume (None for a new run) and the run's name; bad input exits with one line."""
+    checkpoint = None
+    if args.resume is not None:
+        try:
+            checkpoint = find_checkpoint(args)
+        except CheckpointError as e:
+            usage_error(str(e))
+        if checkpoint is not None:
+            args.run_name = checkpoint["args"]["run_name"]
+    if args.run_name is None:
+        args.run_name = f"{args.env_id.replace('/', '-')}__{args.exp_name}__{args.method}__{args.seed}__{int(time.time())}"
+    return checkpoint
+
+
 def main(argv=None):
     args = parse_args(argv)
+    register_envs()
+    if args.env_id not in gym.registry:
+        close = difflib.get_close_matches(args.env_id, list(gym.registry), n=3)
+        usage_error(f"unknown environment id '{args.env_id}'" + (f"; did you mean {' or '.join(close)}?" if close else ""))
     random.seed(args.seed)
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
@@ -500,7 +512,7 @@ def main(argv=None):
     augment = augmentations.make(args.aug, "vector", low=args.aug_low, high=args.aug_high,
                                  per_sample=args.aug_per_sample, std=args.aug_std)
 
-    checkpoint = vars(args).pop("checkpoint")
+    checkpoint = resolve_run(args)
     args.git_commit = git_commit()  # logged with the hyperparameters: one code version per comparison
     envs = make_vector_env(args.env_id, args.num_envs, args.gamma)
     obs_dim = int(np.prod(envs.single_observation_space.shape))
@@ -522,7 +534,7 @@ def main(argv=None):
     rewards_host = np.zeros((T, N), dtype=np.float32)
     dones_host = np.zeros((T, N), dtype=np.float32)
     action_low, action_high = envs.single_action_space.low, envs.single_action_space.high
-    recent_returns = deque(maxlen=20)
+    recent_returns = deque(maxlen=RETURN_WINDOW)
     first_iteration, global_step = 1, 0
 
     run_path = os.path.join(args.run_dir, args.run_name)
@@ -694,7 +706,7 @@ def main(argv=None):
             writer.add_scalar("charts/SPS", sps, global_step)
             recent_return = f"{np.mean(recent_returns):.1f}" if recent_returns else "n/a"
             print(f"update {iteration}/{args.num_iterations}  step {global_step}  SPS {sps}  "
-                  f"return (last 20 episodes) {recent_return}", flush=True)
+                  f"return (last {RETURN_WINDOW} episodes) {recent_return}", flush=True)
 
             if stop_signal or iteration == args.num_iterations or (
                     args.checkpoint_every and iteration % args.checkpoint_every == 0):

@@ -1,8 +1,10 @@
 """PPO with GAE, BAE, RAD or DrAC on Procgen, IMPALA CNN, train on 200 levels / test on all.
 
 One file, in the order it runs: arguments, environments, agent, rollout,
-advantage, update, evaluation, logging. ``--method`` switches the places where
-the methods differ; flags and TensorBoard names match ppo_continuous_bae.py.
+advantage, update, evaluation, logging. ``--method`` changes the places
+marked ``[method]``: BAE's augmented values, advantages and targets, RAD's
+augmented minibatch, DrAC's regulariser; flags and TensorBoard names match
+ppo_continuous_bae.py.
 """
 
 import argparse
@@ -27,6 +29,9 @@ from torch.utils.tensorboard import SummaryWriter
 import augmentations
 from advantage import bae, gae
 
+PROG = "ppo_procgen_bae.py"
+RETURN_WINDOW = 100  # episodes whose mean return each update prints
+
 METHODS = ("gae", "bae", "rad", "drac")
 GAMES = ("bigfish", "bossfight", "caveflyer", "chaser", "climber", "coinrun", "dodgeball", "fruitbot",
          "heist", "jumper", "leaper", "maze", "miner", "ninja", "plunder", "starpilot")
@@ -40,9 +45,14 @@ class OneLineErrorParser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
 
 
+def usage_error(message):
+    """Bad input found after parsing (an unknown environment, a checkpoint): the parser's error line."""
+    OneLineErrorParser(prog=PROG).error(message)
+
+
 def parse_args(argv=None):
     p = OneLineErrorParser(
-        prog="ppo_procgen_bae.py",
+        prog=PROG,
         description=__doc__.splitlines()[0],
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
@@ -89,7 +99,8 @@ def parse_args(argv=None):
     p.add_argument("--eval-every", type=int, default=4, help="evaluate on the test environments every N updates")
     p.add_argument("--eval-steps", type=int, default=256, help="steps per test environment per evaluation")
     p.add_argument("--eval-greedy", action=argparse.BooleanOptionalAction, default=False,
-                   help="test with the argmax action instead of a sampled one")
+                   help="test with the argmax action; --no-eval-greedy samples it (scripts/evaluate.py's "
+                        "--greedy means the same)")
     p.add_argument("--bf16", action=argparse.BooleanOptionalAction, default=False,
                    help="run the network under bfloat16 autocast (CPU and CUDA)")
     p.add_argument("--cuda", action=argparse.BooleanOptionalAction, default=True, help="use CUDA when available")
@@ -145,16 +156,6 @@ def parse_args(argv=None):
         augmentations.make(args.aug, "image")
     except ValueError as e:
         p.error(str(e))
-    args.checkpoint = None
-    if args.resume is not None:
-        try:
-            args.checkpoint = find_checkpoint(args)
-        except CheckpointError as e:
-            p.error(str(e))
-        if args.checkpoint is not None:
-            args.run_name = args.checkpoint["args"]["run_name"]
-    if args.run_name is None:
-        args.run_name = f"{args.env_id}__{args.exp_name}__{args.method}__{args.seed}__{int(time.time())}"
     return args
 
 
@@ -162,7 +163,7 @@ def parse_args(argv=None):
 
 # Arguments that may change when a run is resumed; every other one must match.
 RESUMABLE_CHANGES = {"resume", "run_name", "run_dir", "checkpoint_every", "save_model", "cuda", "num_threads",
-                     "bae_chunk", "update_chunk", "checkpoint", "git_commit"}
+                     "git_commit"} | {"bae_chunk", "update_chunk"}  # this script's own: how the same update runs
 
 
 class CheckpointError(Exception):
@@ -334,6 +335,21 @@ class Agent(nn.Module):
         return self.actor(hidden).float(), self.critic(hidden).squeeze(-1).float()
 
 
+def resolve_run(args):
+    """The checkpoint to resume (None for a new run) and the run's name; bad input exits with one line."""
+    checkpoint = None
+    if args.resume is not None:
+        try:
+            checkpoint = find_checkpoint(args)
+        except CheckpointError as e:
+            usage_error(str(e))
+        if checkpoint is not None:
+            args.run_name = checkpoint["args"]["run_name"]
+    if args.run_name is None:
+        args.run_name = f"{args.env_id}__{args.exp_name}__{args.method}__{args.seed}__{int(time.time())}"
+    return checkpoint
+
+
 def main(argv=None):
     args = parse_args(argv)
     random.seed(args.seed)
@@ -347,7 +363,7 @@ def main(argv=None):
     aug_generator = torch.Generator(device=device).manual_seed(args.seed)
     augment = augmentations.make(args.aug, "image")
 
-    checkpoint = vars(args).pop("checkpoint")
+    checkpoint = resolve_run(args)
     args.git_commit = git_commit()  # logged with the hyperparameters: one code version per comparison
     first_iteration, global_step = (1, 0) if checkpoint is None else (checkpoint["iteration"] + 1,
                                                                        checkpoint["global_step"])
@@ -356,7 +372,7 @@ def main(argv=None):
     reward_normalizer = envs.env  # ClipReward(NormalizeReward(...))
     test_envs = make_test_envs(args, args.seed + 10_000 + first_iteration - 1)
     agent = Agent(envs.single_action_space.n).to(device, memory_format=torch.channels_last)
-    optimizer = torch.optim.Adam(agent.parameters(), lr=args.learning_rate, eps=1e-5)
+    optimizer = torch.optim.Adam(agent.parameters(), lr=args.learning_rate, eps=1e-5, fused=True)
 
     T, N = args.num_steps, args.num_envs
     # uint8, scaled inside the model; slot T holds the observation after the rollout.
@@ -366,7 +382,7 @@ def main(argv=None):
     values = torch.zeros((T, N), device=device)
     rewards_host = np.zeros((T, N), dtype=np.float32)  # copied to the device once per rollout
     dones_host = np.zeros((T, N), dtype=np.float32)
-    recent_returns = deque(maxlen=100)
+    recent_returns = deque(maxlen=RETURN_WINDOW)
 
     run_path = os.path.join(args.run_dir, args.run_name)
     checkpoint_dir = os.path.join(run_path, "checkpoints")
@@ -463,8 +479,8 @@ def main(argv=None):
                 with autocast():
                     next_value = agent(next_obs)[1]
 
-                # Advantages: the only place BAE differs from GAE (Algorithm 1, lines 9-10).
-                if args.method == "bae":
+                # Advantages (Algorithm 1, lines 9-10).
+                if args.method == "bae":  # [method] BAE: values of augmented copies, its advantages and targets
                     # M augmented copies of every observation of the rollout, valued in chunks
                     # of --bae-chunk images with the rollout's parameters. Used nowhere else.
                     obs[T] = next_obs
@@ -510,12 +526,14 @@ def main(argv=None):
                         mb_advantages = (mb_advantages - mb_advantages.mean()) / (mb_advantages.std() + 1e-8)
                     optimizer.zero_grad()
                     # Gradients accumulate over chunks of --update-chunk images: the minibatch's
-                    # gradient, with peak memory bounded by the chunk.
+                    # gradient, with peak memory bounded by the chunk; so do the logged statistics
+                    # (each chunk's mean weighted by its share of the minibatch).
+                    stats = {}
                     for chunk in range(0, args.minibatch_size, args.update_chunk):
                         inds = mb_inds[chunk:chunk + args.update_chunk]
                         chunk_advantages = mb_advantages[chunk:chunk + args.update_chunk]
                         chunk_obs = b_obs[inds]
-                        if args.method == "rad":
+                        if args.method == "rad":  # [method] RAD trains on augmented observations
                             chunk_obs = augment(chunk_obs, aug_generator)
                         with autocast():
                             logits, newvalue = agent(chunk_obs)
@@ -525,10 +543,6 @@ def main(argv=None):
                         logratio = newlogprob - b_logprobs[inds]
                         ratio = logratio.exp()
 
-                        with torch.no_grad():
-                            old_approx_kl = (-logratio).mean()
-                            approx_kl = ((ratio - 1) - logratio).mean()
-                            clipfracs.append(((ratio - 1.0).abs() > args.clip_coef).float().mean())  # no sync per minibatch
 
                         pg_loss1 = -chunk_advantages * ratio
                         pg_loss2 = -chunk_advantages * torch.clamp(ratio, 1 - args.clip_coef, 1 + args.clip_coef)
@@ -546,7 +560,7 @@ def main(argv=None):
                         entropy_loss = entropy.mean()
                         loss = pg_loss - args.ent_coef * entropy_loss + v_loss * args.vf_coef
 
-                        if args.method == "drac":
+                        if args.method == "drac":  # [method] DrAC's regulariser
                             # DrAC: G_pi = -log pi(a'|f(s)), a' ~ pi(.|s); G_V = 0.5 (V(f(s)) - sg V(s))^2.
                             # The clean pass is the PPO loss's own (logits, newvalue).
                             with autocast():
@@ -562,11 +576,22 @@ def main(argv=None):
                             bad = [name for name, value in terms.items() if not torch.isfinite(value)]
                             raise SystemExit(f"ppo_procgen_bae.py: error: non-finite {', '.join(bad)} at update "
                                              f"{iteration}; stopped, last good checkpoint: {last_checkpoint}")
-                        (loss * len(inds) / args.minibatch_size).backward()
-                    nn.utils.clip_grad_norm_(agent.parameters(), args.max_grad_norm)
+                        share = len(inds) / args.minibatch_size
+                        (loss * share).backward()
+                        with torch.no_grad():
+                            chunk_stats = {"policy_loss": pg_loss, "value_loss": v_loss, "entropy": entropy_loss,
+                                           "old_approx_kl": (-logratio).mean(),
+                                           "approx_kl": ((ratio - 1) - logratio).mean(),
+                                           "clipfrac": ((ratio - 1.0).abs() > args.clip_coef).float().mean()}
+                            if args.method == "drac":
+                                chunk_stats.update(drac_policy_reg=policy_reg, drac_value_reg=value_reg)
+                            for name, value in chunk_stats.items():
+                                stats[name] = stats.get(name, 0) + value.detach() * share
+                    nn.utils.clip_grad_norm_(agent.parameters(), args.max_grad_norm, foreach=True)
                     optimizer.step()
+                    clipfracs.append(stats["clipfrac"])  # no sync per minibatch
 
-                if args.target_kl is not None and approx_kl > args.target_kl:
+                if args.target_kl is not None and stats["approx_kl"] > args.target_kl:
                     break
 
             if not all(torch.isfinite(param).all() for param in agent.parameters()):
@@ -593,20 +618,15 @@ def main(argv=None):
 
             sps = int((global_step - start_step) / (time.time() - start_time))
             writer.add_scalar("charts/learning_rate", lr, global_step)
-            writer.add_scalar("losses/value_loss", v_loss.item(), global_step)
-            writer.add_scalar("losses/policy_loss", pg_loss.item(), global_step)
-            writer.add_scalar("losses/entropy", entropy_loss.item(), global_step)
-            writer.add_scalar("losses/old_approx_kl", old_approx_kl.item(), global_step)
-            writer.add_scalar("losses/approx_kl", approx_kl.item(), global_step)
+            for name in ("value_loss", "policy_loss", "entropy", "old_approx_kl", "approx_kl") + (
+                    ("drac_policy_reg", "drac_value_reg") if args.method == "drac" else ()):
+                writer.add_scalar(f"losses/{name}", stats[name].item(), global_step)
             writer.add_scalar("losses/clipfrac", torch.stack(clipfracs).mean().item(), global_step)
             writer.add_scalar("losses/explained_variance", explained_var, global_step)
-            if args.method == "drac":
-                writer.add_scalar("losses/drac_policy_reg", policy_reg.item(), global_step)
-                writer.add_scalar("losses/drac_value_reg", value_reg.item(), global_step)
             writer.add_scalar("charts/SPS", sps, global_step)
             recent_return = f"{np.mean(recent_returns):.2f}" if recent_returns else "n/a"
             print(f"update {iteration}/{args.num_iterations}  step {global_step}  SPS {sps}  "
-                  f"return (last 100 episodes) {recent_return}", flush=True)
+                  f"return (last {RETURN_WINDOW} episodes) {recent_return}", flush=True)
 
             if stop_signal or iteration == args.num_iterations or (
                     args.checkpoint_every and iteration % args.checkpoint_every == 0):

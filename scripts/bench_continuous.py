@@ -19,7 +19,10 @@ that a slow spell of a shared machine hits them alike; the median over
   loop, plain Adam, torch's default threads;
 - --baseline-script: `--method gae` of another copy of the script (e.g. an
   earlier commit's, to show before and after side by side).
-Targets (issue on the learner's cost): gae at least 0.70 of the environment
+--minibatch-steps times only the update instead: one epoch of 32 minibatch
+steps on the environment's shapes, eager against compiled, interleaved,
+reported per 320 steps (one update at the defaults).
+Targets: gae at least 0.70 of the environment
 alone on Cartpole Three Poles and 0.80 on HalfCheetah; bae >= 0.97x gae,
 rad >= 0.95x.
 """
@@ -124,6 +127,46 @@ def reference_sps(env_id, updates):
     return num_steps * (updates - 1) / (time.perf_counter() - start)
 
 
+def time_minibatch_steps(env_id, rounds):
+    """Seconds per 320 minibatch steps (one default update) of the script's step, eager and compiled."""
+    import gymnasium as gym
+    import torch
+
+    import ppo_continuous_bae as script
+
+    script.register_envs()
+    env = script.make_env(env_id)()
+    obs_dim, act_dim = gym.spaces.flatdim(env.observation_space), gym.spaces.flatdim(env.action_space)
+    env.close()
+    torch.set_num_threads(1)
+    args = script.parse_args(["--env-id", env_id, "--method", "gae"])
+    torch.manual_seed(0)
+    n = args.batch_size
+    batch = {"obs": torch.randn(n, obs_dim), "actions": torch.randn(n, act_dim), "logprobs": torch.randn(n) - act_dim,
+             "advantages": torch.randn(n), "returns": torch.randn(n), "values": torch.randn(n)}
+    steps = {"eager": script.minibatch_step, "compiled": script.compile_minibatch_step(torch.device("cpu"))}
+    agents = {name: script.Agent(obs_dim, act_dim) for name in steps}
+    states = {name: script.new_adam_state(agent) for name, agent in agents.items()}
+    learning_rate = torch.tensor(args.learning_rate)
+
+    def epoch(name):
+        start = time.perf_counter()
+        order = torch.randperm(n)
+        for first in range(0, n, args.minibatch_size):
+            stats = steps[name](agents[name], states[name], learning_rate, batch,
+                                order[first:first + args.minibatch_size], args)
+            torch.isfinite(stats["loss"]).item()  # the script's per-step check
+        return (time.perf_counter() - start) * 320 / args.num_minibatches
+
+    for name in steps:
+        epoch(name)  # compiles
+    times = {name: [] for name in steps}
+    for _ in range(rounds):
+        for name in steps:
+            times[name].append(epoch(name))
+    return times
+
+
 def sps_in_subprocess(mode, env_id, updates):
     out = subprocess.run([sys.executable, __file__, mode, "--env-ids", env_id, "--updates", str(updates)],
                          check=True, capture_output=True, text=True).stdout
@@ -156,12 +199,22 @@ def main():
                    help="another copy of ppo_continuous_bae.py whose --method gae is timed alongside")
     p.add_argument("--env-only", action="store_true", help="time only the environment stack, in this process")
     p.add_argument("--reference", action="store_true", help="time only the CleanRL-style loop, in this process")
+    p.add_argument("--minibatch-steps", action="store_true",
+                   help="time only the update's minibatch steps, eager against compiled")
     args, extra = p.parse_known_args()
     if args.updates < 2 or args.rounds < 1:
         p.error("--updates must be at least 2 and --rounds at least 1")
     if args.env_only or args.reference:
         sps = (env_only_sps if args.env_only else reference_sps)(args.env_ids[0], args.updates)
         print(f"SPS {sps}")
+        return
+    if args.minibatch_steps:
+        for env_id in args.env_ids:
+            times = time_minibatch_steps(env_id, args.rounds)
+            print(f"{env_id}: 320 minibatch steps, median of {args.rounds} interleaved rounds")
+            for name, measured in times.items():
+                runs = ", ".join(f"{t * 1000:.0f}" for t in measured)
+                print(f"  {name:9s} {statistics.median(measured) * 1000:6.1f} ms   ({runs})")
         return
     if extra and extra[0] == "--":
         extra = extra[1:]

@@ -8,6 +8,9 @@ the final SPS, peak resident memory, and ratios to gae at the same precision and
 of bf16 to float32. With --rounds R the whole grid runs R times, interleaved, and
 the median SPS (and the largest peak) of each cell is reported. Targets on CPU: bae >= 0.85x gae, rad >= 0.95x gae,
 bf16 >= 1.6x float32, peak memory <= 2 GB.
+
+--optimizer-step times only the IMPALA CNN's gradient clipping and Adam step,
+torch's defaults against fused Adam and foreach clipping, interleaved.
 """
 
 import argparse
@@ -25,15 +28,42 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 def child(flags):
     """Run one training in this process, then print its SPS and peak RSS as JSON."""
     sys.path.insert(0, ROOT)
-    sys.path.insert(0, os.path.join(ROOT, "tests"))
     import ppo_procgen_bae
-    from conftest import read_scalars
+    from scripts.tensorboard_logs import read_scalars
 
     run_dir = tempfile.mkdtemp()
     ppo_procgen_bae.main([*flags, "--run-dir", run_dir, "--run-name", "bench"])
     sps = read_scalars(os.path.join(run_dir, "bench"))["charts/SPS"][-1][1]
     peak_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20  # KiB on Linux
     print("RESULT " + json.dumps({"sps": sps, "peak_gb": peak_gb}))
+
+
+def time_optimizer_steps(rounds, steps=200):
+    """Median ms per clip_grad_norm_ + Adam step on the IMPALA CNN's parameters, per variant."""
+    import time
+
+    import torch
+
+    sys.path.insert(0, ROOT)
+    import ppo_procgen_bae
+
+    torch.manual_seed(0)
+    variants = {"default": ({}, {}), "fused Adam, foreach clip": ({"fused": True}, {"foreach": True})}
+    agents = {name: ppo_procgen_bae.Agent(15) for name in variants}
+    optimizers = {name: torch.optim.Adam(agents[name].parameters(), lr=5e-4, eps=1e-5, **adam)
+                  for name, (adam, _) in variants.items()}
+    for agent in agents.values():
+        for param in agent.parameters():
+            param.grad = torch.randn_like(param)
+    times = {name: [] for name in variants}
+    for _ in range(rounds + 1):  # the first round warms up
+        for name, (_, clip) in variants.items():
+            start = time.perf_counter()
+            for _ in range(steps):
+                torch.nn.utils.clip_grad_norm_(agents[name].parameters(), 0.5, **clip)
+                optimizers[name].step()
+            times[name].append((time.perf_counter() - start) / steps * 1000)
+    return {name: statistics.median(t[1:]) for name, t in times.items()}
 
 
 def main():
@@ -46,9 +76,15 @@ def main():
     p.add_argument("--precisions", nargs="+", default=["float32", "bf16"], choices=["float32", "bf16"],
                    help="precisions to time (bf16: --bf16 autocast)")
     p.add_argument("--rounds", type=int, default=1, help="interleaved repetitions of the grid (median SPS)")
+    p.add_argument("--optimizer-step", action="store_true",
+                   help="time only gradient clipping and the Adam step, torch's defaults against fused/foreach")
     args, extra = p.parse_known_args()
     if args.rounds <= 0 or args.updates <= 0:
         p.error("--rounds and --updates must be positive")
+    if args.optimizer_step:
+        for name, ms in time_optimizer_steps(args.rounds).items():
+            print(f"{name:26s} {ms:6.2f} ms per step (clip + Adam, median of {args.rounds} interleaved rounds)")
+        return
     extra = [f for f in extra if f != "--"]
     batch = 64 * 256
     runs = {}

@@ -1,16 +1,16 @@
 """Mean and std of the return of a model saved by ppo_continuous_bae.py or ppo_procgen_bae.py.
 
-    python scripts/evaluate.py RUN/model.pt [--episodes 10] [--stochastic] [--seed 0] [--uniform-random]
+    python scripts/evaluate.py RUN/model.pt [--episodes 10] [--no-greedy] [--seed 0] [--uniform-random]
 
 Takes a final model (--save-model) or a checkpoint; returns are raw
 environment rewards, and no training code runs. --uniform-random evaluates a
 uniformly random policy instead, on the model's environments and protocol: the
 floor that a short training run should be read against.
 - Continuous control: observations normalised with the statistics saved with
-  the model, frozen; the policy's mean action (--stochastic: sampled), clipped
+  the model, frozen; the policy's mean action (--no-greedy: sampled), clipped
   to the action space.
 - Procgen: --episodes environments, one episode each, on the training levels
-  and on the full level distribution; the argmax action (--stochastic: sampled).
+  and on the full level distribution; the argmax action (--no-greedy: sampled).
 """
 
 import argparse
@@ -44,7 +44,7 @@ def evaluate_continuous(train_args, saved, args):
                 if args.uniform_random:
                     action = rng.uniform(low, high)
                 else:
-                    action = (agent.get_dist(x).sample() if args.stochastic else agent.actor_mean(x))[0].numpy()
+                    action = (agent.get_dist(x).sample() if not args.greedy else agent.actor_mean(x))[0].numpy()
                 obs, reward, terminated, truncated, _ = env.step(np.clip(action, low, high))
                 total += float(reward)
                 done = terminated or truncated
@@ -86,7 +86,7 @@ def evaluate_procgen(train_args, saved, args):
     levels = ppo_procgen_bae.ProcgenVectorEnv(args.episodes, game, train_args["num_levels"],
                                               train_args["start_level"], mode, args.seed)
     everything = ppo_procgen_bae.ProcgenVectorEnv(args.episodes, game, 0, 0, mode, args.seed)
-    sample = args.stochastic or args.uniform_random  # equal logits: sampling is uniform, argmax is action 0
+    sample = not args.greedy or args.uniform_random  # equal logits: sampling is uniform, argmax is action 0
     return {f"{game} train levels": first_episode_returns(agent, levels, sample),
             f"{game} all levels": first_episode_returns(agent, everything, sample)}
 
@@ -95,8 +95,9 @@ def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("model", help="model.pt or checkpoints/update_*.pt of a run")
     p.add_argument("--episodes", type=int, default=10, help="episodes to average over")
-    p.add_argument("--stochastic", action="store_true",
-                   help="sample actions instead of the mean (continuous) or argmax (Procgen) action")
+    p.add_argument("--greedy", action=argparse.BooleanOptionalAction, default=True,
+                   help="the mean (continuous) or argmax (Procgen) action; --no-greedy samples from the policy "
+                        "(the training scripts' --eval-greedy means the same)")
     p.add_argument("--seed", type=int, default=0, help="seed of the evaluation episodes")
     p.add_argument("--uniform-random", action="store_true",
                    help="evaluate a uniformly random policy on the model's environments instead of the model")
@@ -112,7 +113,7 @@ def main():
     torch.manual_seed(args.seed)
     evaluate = evaluate_procgen if "distribution_mode" in train_args else evaluate_continuous
     for name, returns in evaluate(train_args, saved, args).items():
-        actions = "uniformly random" if args.uniform_random else "sampled" if args.stochastic else "greedy"
+        actions = "uniformly random" if args.uniform_random else "greedy" if args.greedy else "sampled"
         print(f"{name}: return {np.mean(returns):.2f} +- {np.std(returns):.2f} over {len(returns)} episodes "
               f"({actions} actions)")
 

@@ -29,7 +29,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from rliable import library as rly  # noqa: E402
 from rliable import metrics  # noqa: E402
-from tensorboard.backend.event_processing.event_accumulator import EventAccumulator  # noqa: E402
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from tensorboard_logs import read_scalars  # noqa: E402
 
 METRICS = {
     "train_return": ("charts/episodic_return", "train return"),
@@ -63,13 +65,11 @@ def load_runs(runs_dir):
         key = parse_run_name(name)
         if key is None or not os.path.isdir(os.path.join(runs_dir, name)):
             continue
-        acc = EventAccumulator(os.path.join(runs_dir, name), size_guidance={"scalars": 0})
-        acc.Reload()
-        tags = set(acc.Tags()["scalars"])
+        scalars = read_scalars(os.path.join(runs_dir, name))
         env, method, seed = key
         runs[env][method][seed] = {
-            tag: (np.array([e.step for e in acc.Scalars(tag)]), np.array([e.value for e in acc.Scalars(tag)]))
-            for tag in [t for t, _ in METRICS.values()] + [SPS_TAG] if tag in tags
+            tag: (np.array([step for step, _ in scalars[tag]]), np.array([value for _, value in scalars[tag]]))
+            for tag in [t for t, _ in METRICS.values()] + [SPS_TAG] if tag in scalars
         }
     return runs
 

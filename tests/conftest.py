@@ -3,8 +3,9 @@ import sys
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
+sys.path.insert(0, os.path.join(ROOT, "scripts"))
 
-from tensorboard.backend.event_processing.event_accumulator import EventAccumulator  # noqa: E402
+from tensorboard_logs import read_scalars  # noqa: E402, F401  (the tests' reader of TensorBoard logs)
 
 
 def usage_error_lines(main, flags, monkeypatch, capsys, env_builders):
@@ -22,8 +23,5 @@ def usage_error_lines(main, flags, monkeypatch, capsys, env_builders):
     return capsys.readouterr().err.strip().splitlines()
 
 
-def read_scalars(run_path):
-    """{tag: [(step, value), ...]} from the TensorBoard event files under run_path."""
-    acc = EventAccumulator(run_path, size_guidance={"scalars": 0})
-    acc.Reload()
-    return {tag: [(e.step, e.value) for e in acc.Scalars(tag)] for tag in acc.Tags()["scalars"]}
+def pytest_configure(config):
+    config.addinivalue_line("markers", "slow: end-to-end training runs; `make test-fast` leaves them out")

@@ -15,6 +15,8 @@ import torch
 import ppo_continuous_bae
 from conftest import ROOT, read_scalars
 
+pytestmark = pytest.mark.slow  # every test here trains
+
 ENV = ["--env-id", "dm_control/cartpole-three_poles-v0"]
 TINY = ["--num-steps", "64", "--num-minibatches", "2", "--update-epochs", "1"]
 
@@ -29,10 +31,11 @@ def checkpoints(run_dir):
 
 
 def start_and_wait_for_checkpoint(cmd, run_dir, update):
+    """Start cmd and return once it has written the checkpoint of update `update` or a later one
+    (only the two newest are kept, so a fast run may have removed that one already)."""
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    target = os.path.join(run_dir, "run", "checkpoints", f"update_{update:06d}.pt")
     deadline = time.time() + 120
-    while not os.path.exists(target):
+    while not any(int(os.path.basename(p)[7:13]) >= update for p in checkpoints(run_dir)):
         assert proc.poll() is None, proc.communicate()
         assert time.time() < deadline
         time.sleep(0.05)
@@ -44,16 +47,17 @@ def logged_steps(run_dir, tag="losses/value_loss"):
 
 
 def test_sigkill_mid_run_then_resume_logs_every_update_once(tmp_path):
-    total = 64 * 12
+    total = 64 * 400
     proc = start_and_wait_for_checkpoint(command(tmp_path, total), tmp_path, 4)
     proc.kill()
     proc.communicate()
+    assert proc.returncode == -signal.SIGKILL
     resumed = subprocess.run(command(tmp_path, total, "--resume", "auto"), capture_output=True, text=True)
     assert resumed.returncode == 0, resumed.stderr
     assert "resuming" in resumed.stdout and "fresh episodes" in resumed.stdout
     assert logged_steps(tmp_path) == list(range(64, total + 1, 64))
     assert logged_steps(tmp_path, "charts/SPS") == list(range(64, total + 1, 64))
-    assert [os.path.basename(p) for p in checkpoints(tmp_path)] == ["update_000011.pt", "update_000012.pt"]
+    assert [os.path.basename(p) for p in checkpoints(tmp_path)] == ["update_000399.pt", "update_000400.pt"]
 
 
 def test_sigterm_checkpoints_and_exits_then_resume_finishes(tmp_path):
@@ -134,6 +138,28 @@ def test_non_finite_loss_stops_naming_the_update_and_term(tmp_path):
     assert message.endswith("update_000001.pt")
 
 
+def greedy_returns(model_path, episodes):
+    """Raw returns of the saved policy's mean action on episodes seeded 0, 1, ..., computed here
+    independently of scripts/evaluate.py."""
+    saved = torch.load(model_path, weights_only=False)
+    ppo_continuous_bae.register_envs()
+    env = ppo_continuous_bae.make_env(saved["args"]["env_id"])()
+    agent = ppo_continuous_bae.Agent(env.observation_space.shape[0], env.action_space.shape[0])
+    agent.load_state_dict(saved["agent"])
+    mean, std = saved["obs_rms"]["mean"], np.sqrt(saved["obs_rms"]["var"] + 1e-8)
+    returns = []
+    for seed in range(episodes):
+        obs, _ = env.reset(seed=seed)
+        total, done = 0.0, False
+        while not done:
+            with torch.no_grad():
+                action = agent.actor_mean(torch.as_tensor(np.clip((obs - mean) / std, -10, 10), dtype=torch.float32))
+            obs, reward, terminated, truncated, _ = env.step(np.clip(action.numpy(), -1, 1))
+            total, done = total + reward, terminated or truncated
+        returns.append(total)
+    return returns
+
+
 def test_evaluate_script_reports_mean_and_std(tmp_path):
     subprocess.run(command(tmp_path, 64 * 2, "--save-model"), check=True, capture_output=True)
     result = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "evaluate.py"),
@@ -143,7 +169,7 @@ def test_evaluate_script_reports_mean_and_std(tmp_path):
     line = result.stdout.strip().splitlines()[-1]
     assert line.startswith("dm_control/cartpole-three_poles-v0: return ") and "over 2 episodes" in line
     mean = float(line.split("return ")[1].split(" +-")[0])
-    assert 0 < mean < 1000
+    assert mean == pytest.approx(np.mean(greedy_returns(os.path.join(tmp_path, "run", "model.pt"), 2)), abs=0.01)
     # --uniform-random ignores the weights: a model with NaN weights gives the same line.
     saved = torch.load(os.path.join(tmp_path, "run", "model.pt"), weights_only=False)
     saved["agent"] = {k: torch.full_like(v, float("nan")) for k, v in saved["agent"].items()}
@@ -180,7 +206,7 @@ def test_procgen_sigterm_resume_save_model_and_evaluate(tmp_path):
     assert resumed.returncode == 0, resumed.stderr
     assert logged_steps(tmp_path) == list(range(steps_per_update, total + 1, steps_per_update))
     result = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "evaluate.py"),
-                             os.path.join(tmp_path, "run", "model.pt"), "--episodes", "2", "--stochastic"],
+                             os.path.join(tmp_path, "run", "model.pt"), "--episodes", "2", "--no-greedy"],
                             capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr
     lines = result.stdout.strip().splitlines()

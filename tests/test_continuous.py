@@ -29,6 +29,7 @@ def train(tmp_path, *flags):
     return read_scalars(os.path.join(tmp_path, name))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("env_id", ENVS)
 @pytest.mark.parametrize("method", ppo_continuous_bae.METHODS)
 def test_every_method_trains_and_logs_finite_scalars(tmp_path, env_id, method):
@@ -41,6 +42,7 @@ def test_every_method_trains_and_logs_finite_scalars(tmp_path, env_id, method):
         assert all(v > 0 for _, v in scalars["charts/bae_value_gap"])
 
 
+@pytest.mark.slow
 def test_compiled_tiny_run_trains(tmp_path):
     scalars = train(tmp_path, "--method", "drac", "--compile")
     assert [step for step, _ in scalars["losses/drac_policy_reg"]] == [64, 128]
@@ -78,7 +80,7 @@ def reference_epoch(agent, batch, order, minibatch_size, args, drac_obs, drac_no
         optimizer.step()
 
 
-@pytest.mark.parametrize("compiled", [False, True], ids=["eager", "compiled"])
+@pytest.mark.parametrize("compiled", [False, pytest.param(True, marks=pytest.mark.slow)], ids=["eager", "compiled"])
 @pytest.mark.parametrize("method", ["gae", "drac"])
 def test_update_path_matches_an_eager_reference(method, compiled):
     """The script's minibatch step, over one epoch of a rollout-shaped batch in a fixed order,
@@ -164,6 +166,7 @@ class ShortEpisodes(gym.Env):
         return self.observation_space.sample(), self.rewards[-1], done, False, {}
 
 
+@pytest.mark.slow
 def test_logged_episodic_return_is_the_sum_of_raw_rewards(tmp_path):
     gym.register("tests/ShortEpisodes-v0", entry_point=ShortEpisodes)
     ShortEpisodes.finished = []
@@ -176,6 +179,7 @@ def test_logged_episodic_return_is_the_sum_of_raw_rewards(tmp_path):
     assert sorted(lengths) == sorted(len(r) for r in ShortEpisodes.finished)
 
 
+@pytest.mark.slow
 def test_same_seed_gives_identical_first_update(tmp_path):
     flags = ["--env-id", "dm_control/cartpole-three_poles-v0", "--method", "bae", "--no-cuda"]
     first = train(tmp_path / "a", *flags, "--seed", "3")
@@ -186,6 +190,7 @@ def test_same_seed_gives_identical_first_update(tmp_path):
     assert first["losses/value_loss"][0] != third["losses/value_loss"][0]
 
 
+@pytest.mark.slow
 def test_bae_value_targets_differ(tmp_path):
     losses = {target: train(tmp_path / target, "--method", "bae", "--bae-value-target", target)["losses/value_loss"][0]
               for target in ("mean", "clean", "original")}

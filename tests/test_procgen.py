@@ -14,6 +14,7 @@ TINY = ["--num-envs", "4", "--num-steps", "32", "--num-minibatches", "2", "--upd
         "--total-timesteps", "512", "--num-eval-envs", "4", "--eval-every", "2", "--eval-steps", "100"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ppo_procgen_bae.METHODS)
 def test_every_method_trains_and_logs_train_and_test_scalars(tmp_path, method):
     ppo_procgen_bae.main([*TINY, "--env-id", "starpilot", "--method", method, "--seed", "2",
@@ -110,15 +111,35 @@ def test_bad_input_one_error_line_exit_2_before_any_env(flags, message, monkeypa
     assert len(err) == 1 and message in err[0], err
 
 
-def test_update_chunks_accumulate_the_same_gradient(tmp_path):
-    """Chunked and whole-minibatch updates train the same network (up to float rounding):
-    the second rollout, collected after one update, is valued alike. (Adam is blind to the
-    gradient's scale, so this checks which samples and advantages each chunk uses.)"""
+@pytest.mark.slow
+def test_update_chunks_accumulate_the_whole_minibatch_gradient_and_statistics(tmp_path, monkeypatch):
+    """With the same seed the first minibatch is the same samples; its gradient accumulated over
+    chunks equals the whole minibatch's, and every logged statistic of the first update is the
+    whole minibatch's, not the last chunk's."""
+    gradients = []  # at each gradient step, before clipping
+    clip = torch.nn.utils.clip_grad_norm_
+
+    def recording_clip(parameters, *args, **kwargs):
+        parameters = list(parameters)
+        gradients.append([p.grad.clone() for p in parameters])
+        return clip(parameters, *args, **kwargs)
+
+    monkeypatch.setattr(torch.nn.utils, "clip_grad_norm_", recording_clip)
+    # gae: nothing random in the update, so the two runs' first minibatch steps see the same data.
     flags = [*TINY, "--total-timesteps", "256", "--method", "gae", "--seed", "5", "--run-dir", str(tmp_path)]
     ppo_procgen_bae.main([*flags, "--run-name", "whole"])
-    ppo_procgen_bae.main([*flags, "--run-name", "chunked", "--update-chunk", "24"])
-    whole, chunked = (read_scalars(os.path.join(tmp_path, name)) for name in ("whole", "chunked"))
-    assert whole["losses/explained_variance"][1][1] == pytest.approx(chunked["losses/explained_variance"][1][1], rel=1e-3)
+    whole_gradient = gradients[0]
+    gradients.clear()
+    ppo_procgen_bae.main([*flags, "--run-name", "chunked", "--update-chunk", "24"])  # chunks of 24, 24, 16
+    chunked_gradient = gradients[0]
+    for whole, chunked in zip(whole_gradient, chunked_gradient, strict=True):
+        torch.testing.assert_close(chunked, whole, rtol=1e-4, atol=1e-6)
+    assert max(g.abs().max().item() for g in whole_gradient) > 1e-3
+
+    scalars = {name: read_scalars(os.path.join(tmp_path, name)) for name in ("whole", "chunked")}
+    for tag in ["losses/policy_loss", "losses/value_loss", "losses/entropy", "losses/approx_kl",
+                "losses/old_approx_kl", "losses/clipfrac"]:
+        assert scalars["chunked"][tag][0][1] == pytest.approx(scalars["whole"][tag][0][1], rel=1e-3, abs=1e-6), tag
 
 
 def test_chunk_defaults_depend_on_the_device():

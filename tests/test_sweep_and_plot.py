@@ -38,7 +38,17 @@ def test_dry_run_options_and_extra_flags():
     lines = result.stdout.strip().splitlines()
     assert len(lines) == 2 * 4 * 2
     assert all("--total-timesteps 300000" in line and line.rstrip().endswith("--num-envs 2") for line in lines)
-    assert all("--num-threads 1" in line for line in lines) or os.cpu_count() > 2
+    threads = max(1, len(os.sched_getaffinity(0)) // 2)  # the cores shared by --jobs 2
+    assert all(f"--num-threads {threads} " in line for line in lines)
+
+
+def test_methods_subset_and_seed_major_order():
+    result = sweep("paper-pybullet", "--dry-run", "--envs", "HalfCheetahBulletEnv-v0", "--methods", "gae,bae",
+                   "--seeds", "3")
+    names = [line.split("--run-name ")[1].split()[0] for line in result.stdout.strip().splitlines()]
+    assert names == [f"HalfCheetahBulletEnv-v0__{method}__{seed}" for seed in (1, 2, 3) for method in ("gae", "bae")]
+    refused = sweep("smoke", "--methods", "gae,ppo")
+    assert refused.returncode == 2 and "unknown method 'ppo'" in refused.stderr
 
 
 @pytest.mark.parametrize("args,message", [(["nope"], "unknown preset 'nope'"),
@@ -49,6 +59,7 @@ def test_bad_input(args, message):
     assert result.returncode == 2 and message in result.stderr
 
 
+@pytest.mark.slow
 def test_smoke_sweep_runs_in_parallel_and_skips_finished_runs(tmp_path):
     first = sweep("smoke", "--jobs", "2", "--run-dir", str(tmp_path))
     assert first.returncode == 0, first.stdout + first.stderr

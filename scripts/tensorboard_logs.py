@@ -1,0 +1,10 @@
+"""Scalars from the TensorBoard event files of one run (for plot.py, the benchmarks and the tests)."""
+
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+
+def read_scalars(run_path):
+    """{tag: [(step, value), ...]} from the event files under run_path."""
+    accumulator = EventAccumulator(run_path, size_guidance={"scalars": 0})
+    accumulator.Reload()
+    return {tag: [(e.step, e.value) for e in accumulator.Scalars(tag)] for tag in accumulator.Tags()["scalars"]}
