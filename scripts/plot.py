@@ -171,6 +171,20 @@ def write_tables(rows, out, fraction):
         f.write("\n".join(lines) + "\n")
 
 
+def grid_figure(runs, panels, bins):
+    """all.png: one row per environment with only the panels it has (no test return for continuous tasks)."""
+    envs = sorted(runs)
+    row_keys = {env: [key for key in METRICS if (env, key) in panels] for env in envs}
+    fig = plt.figure(figsize=(4 * max(map(len, row_keys.values())), 3 * len(envs)), layout="constrained")
+    for row, env in zip(fig.subfigures(len(envs), 1, squeeze=False)[:, 0], envs):
+        axes = row.subplots(1, len(row_keys[env]), squeeze=False)[0]
+        for ax, key in zip(axes, row_keys[env]):
+            draw(ax, runs[env], *METRICS[key], bins)
+            ax.set_title(f"{env}: {METRICS[key][1]}", fontsize=9)
+        axes[0].legend(fontsize=7)
+    return fig
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("runs_dir", help="folder of run folders (a sweep's --run-dir)")
@@ -196,17 +210,7 @@ def main():
         fig.tight_layout()
         fig.savefig(os.path.join(args.out, f"{env}__{key}.png"), dpi=100)
         plt.close(fig)
-    envs = sorted(runs)
-    keys = [k for k in METRICS if any((e, k) in panels for e in envs)]
-    fig, axes = plt.subplots(len(envs), len(keys), figsize=(4 * len(keys), 3 * len(envs)), squeeze=False)
-    for i, env in enumerate(envs):
-        for j, key in enumerate(keys):
-            if draw(axes[i, j], runs[env], *METRICS[key], args.bins):
-                axes[i, j].set_title(f"{env}: {METRICS[key][1]}", fontsize=9)
-            else:
-                axes[i, j].axis("off")
-        axes[i, 0].legend(fontsize=7)
-    fig.tight_layout()
+    fig = grid_figure(runs, panels, args.bins)
     fig.savefig(os.path.join(args.out, "all.png"), dpi=80)
     plt.close(fig)
 

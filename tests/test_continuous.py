@@ -18,7 +18,8 @@ from conftest import ROOT, read_scalars, usage_error_lines
 # checked against an eager reference below, and one tiny run trains with it.
 TINY = ["--num-steps", "64", "--num-minibatches", "2", "--update-epochs", "2", "--total-timesteps", "128",
         "--no-compile"]
-ENVS = ["dm_control/cartpole-three_poles-v0", "HalfCheetahBulletEnv-v0", "MinitaurBulletEnv-v0"]
+ENVS = ["dm_control/cartpole-three_poles-v0", "dm_control/quadruped-run-v0", "HalfCheetahBulletEnv-v0",
+        "MinitaurBulletEnv-v0"]  # the paper's four continuous tasks
 LOSSES = ["losses/value_loss", "losses/policy_loss", "losses/entropy", "losses/approx_kl",
           "losses/clipfrac", "charts/SPS", "charts/learning_rate"]
 

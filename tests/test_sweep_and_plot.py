@@ -139,6 +139,20 @@ def test_plot_writes_figures_and_a_table_with_the_right_numbers(tmp_path):
     assert "| envA | test | GAE-PPO | 3 | 10.0 +- 5.0 | 10.0 [" in table
 
 
+def test_grid_rows_hold_only_the_panels_each_environment_has(tmp_path):
+    sys.path.insert(0, os.path.join(ROOT, "scripts"))
+    import plot
+
+    write_synthetic_runs(tmp_path)
+    runs = plot.load_runs(tmp_path)
+    panels = [(env, key) for env in runs for key in plot.METRICS if env == "envA" or key != "test_return"]
+    rows = plot.grid_figure(runs, panels, bins=5).subfigs
+    titles = [[ax.get_title() for ax in row.axes] for row in rows]
+    assert titles == [["envA: train return", "envA: test return", "envA: policy loss", "envA: value loss"],
+                      ["envB: train return", "envB: policy loss", "envB: value loss"]]
+    assert all(ax.axison and ax.lines for row in rows for ax in row.axes)
+
+
 def test_plot_refuses_a_folder_without_runs(tmp_path):
     result = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "plot.py"), str(tmp_path),
                              "--out", str(tmp_path / "out")], capture_output=True, text=True)
