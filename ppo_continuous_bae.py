@@ -10,6 +10,7 @@ import argparse
 import contextlib
 import difflib
 import glob
+import hashlib
 import importlib
 import importlib.util
 import io
@@ -114,7 +115,15 @@ def parse_args(argv=None):
                         "(start afresh if none); or a checkpoint path")
     p.add_argument("--save-model", action=argparse.BooleanOptionalAction, default=False,
                    help="write the final model to <run>/model.pt (for scripts/evaluate.py)")
+    p.add_argument("--track", action=argparse.BooleanOptionalAction, default=False,
+                   help="also log to Weights & Biases (TensorBoard synced, hyperparameters as config); "
+                        "WANDB_MODE=offline writes a local run for `wandb sync`")
+    p.add_argument("--wandb-project-name", default="bae-ppo", help="Weights & Biases project (--track)")
+    p.add_argument("--wandb-entity", default=None, help="Weights & Biases team or user (--track)")
     args = p.parse_args(argv)
+
+    if args.track and importlib.util.find_spec("wandb") is None:
+        p.error("--track needs Weights & Biases, which is not installed: pip install wandb")
 
     positive = ("total_timesteps", "num_envs", "num_steps", "num_minibatches", "update_epochs",
                 "bae_num_augs", "num_threads", "learning_rate")
@@ -149,7 +158,7 @@ def parse_args(argv=None):
 
 # Arguments that may change when a run is resumed; every other one must match.
 RESUMABLE_CHANGES = {"resume", "run_name", "run_dir", "checkpoint_every", "save_model", "cuda", "num_threads",
-                     "git_commit"} | {"compile"}  # this script's own: how the same update runs
+                     "git_commit", "track", "wandb_project_name", "wandb_entity"} | {"compile"}  # this script's own: how the same update runs
 
 
 class CheckpointError(Exception):
@@ -481,6 +490,17 @@ def new_adam_state(agent):
             "exp_avg_sq": [torch.zeros_like(p) for p in agent.parameters()]}
 
 
+def start_tracking(args, run_path):
+    """--track: a Weights & Biases run that mirrors the TensorBoard logs, resumed with the run."""
+    if not args.track:
+        return None
+    import wandb
+
+    run_id = hashlib.sha1(os.path.abspath(run_path).encode()).hexdigest()[:16]  # the same on --resume
+    return wandb.init(project=args.wandb_project_name, entity=args.wandb_entity, name=args.run_name, id=run_id,
+                      resume="allow", config=vars(args), sync_tensorboard=True, save_code=True)
+
+
 def resolve_run(args):
     """The checkpoint to resume (None for a new run) and the run's name; bad input exits with one line."""
     checkpoint = None
@@ -562,6 +582,7 @@ def main(argv=None):
         if checkpoint["args"].get("git_commit") != args.git_commit:
             print(f"warning: the checkpoint was written by commit {checkpoint['args'].get('git_commit')}, "
                   f"this code is {args.git_commit}", file=sys.stderr)
+    tracking = start_tracking(args, run_path)  # before the writer: wandb mirrors what it writes
     # On resume, TensorBoard drops what the killed run logged after its checkpoint.
     writer = SummaryWriter(run_path, purge_step=global_step + 1 if checkpoint else None)
     if checkpoint is None:
@@ -719,6 +740,8 @@ def main(argv=None):
             signal.signal(sig, handler)
         envs.close()
         writer.close()
+        if tracking is not None:
+            tracking.finish()
     if args.save_model and not stop_signal:
         save_atomically({"args": vars(args), "agent": agent.state_dict(), "obs_rms": dict(vars(envs.obs_rms))},
                         os.path.join(run_path, "model.pt"))

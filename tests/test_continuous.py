@@ -1,5 +1,7 @@
 """ppo_continuous_bae.py end to end at tiny sizes."""
 
+import glob
+import importlib.util
 import math
 import os
 import subprocess
@@ -145,6 +147,29 @@ def test_rollout_actor_samples_the_agents_gaussian():
     first = actor.sample(obs, np.random.default_rng(7))
     np.testing.assert_array_equal(first, actor.sample(obs, np.random.default_rng(7)))
     assert not np.array_equal(first, actor.sample(obs, np.random.default_rng(8)))
+
+
+@pytest.mark.slow
+def test_track_writes_an_offline_wandb_run_with_the_logs_and_config(tmp_path):
+    env = {**os.environ, "WANDB_MODE": "offline", "WANDB_DIR": str(tmp_path), "WANDB_SILENT": "true"}
+    result = subprocess.run([sys.executable, os.path.join(ROOT, "ppo_continuous_bae.py"), *TINY, "--track",
+                             "--wandb-project-name", "tests", "--run-dir", str(tmp_path / "runs"), "--run-name", "run"],
+                            cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    [run] = glob.glob(str(tmp_path / "wandb" / "offline-run-*"))
+    [events] = glob.glob(os.path.join(run, "files", "**", "events.out.tfevents.*"), recursive=True)
+    assert [step for step, _ in read_scalars(os.path.dirname(events))["losses/value_loss"]] == [64, 128]
+    [record] = glob.glob(os.path.join(run, "run-*.wandb"))
+    data = open(record, "rb").read()
+    assert b"learning_rate" in data and b"bae_value_target" in data and b"tests" in data
+
+
+def test_track_without_wandb_is_refused_with_one_line(monkeypatch, capsys):
+    find_spec = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "wandb" else find_spec(name, *a))
+    err = usage_error_lines(ppo_continuous_bae.main, ["--track"], monkeypatch, capsys,
+                            [(ppo_continuous_bae, "make_vector_env")])
+    assert len(err) == 1 and "pip install wandb" in err[0], err
 
 
 class ShortEpisodes(gym.Env):
