@@ -115,6 +115,12 @@ def parse_args(argv=None):
                         "(start afresh if none); or a checkpoint path")
     p.add_argument("--save-model", action=argparse.BooleanOptionalAction, default=False,
                    help="write the final model to <run>/model.pt (for scripts/evaluate.py)")
+    p.add_argument("--capture-video", action=argparse.BooleanOptionalAction, default=False,
+                   help="record an episode of the current policy to <run>/videos/update_<N>.mp4 after update 1, "
+                        "every --video-every updates and after the last, on an environment of its own")
+    p.add_argument("--video-every", type=int, default=200, help="updates between videos (--capture-video)")
+    p.add_argument("--video-max-steps", type=int, default=None,
+                   help="end a recorded episode after this many steps (default: the whole episode)")
     p.add_argument("--track", action=argparse.BooleanOptionalAction, default=False,
                    help="also log to Weights & Biases (TensorBoard synced, hyperparameters as config); "
                         "WANDB_MODE=offline writes a local run for `wandb sync`")
@@ -126,9 +132,11 @@ def parse_args(argv=None):
         p.error("--track needs Weights & Biases, which is not installed: pip install wandb")
 
     positive = ("total_timesteps", "num_envs", "num_steps", "num_minibatches", "update_epochs",
-                "bae_num_augs", "num_threads", "learning_rate")
+                "bae_num_augs", "num_threads", "learning_rate", "video_every")
     if args.checkpoint_every < 0:
         p.error(f"--checkpoint-every must not be negative, got {args.checkpoint_every}")
+    if args.video_max_steps is not None and args.video_max_steps <= 0:
+        p.error(f"--video-max-steps must be positive, got {args.video_max_steps}")
     for name in positive:
         if getattr(args, name) <= 0:
             p.error(f"--{name.replace('_', '-')} must be positive, got {getattr(args, name)}")
@@ -158,7 +166,8 @@ def parse_args(argv=None):
 
 # Arguments that may change when a run is resumed; every other one must match.
 RESUMABLE_CHANGES = {"resume", "run_name", "run_dir", "checkpoint_every", "save_model", "cuda", "num_threads",
-                     "git_commit", "track", "wandb_project_name", "wandb_entity"} | {"compile"}  # this script's own: how the same update runs
+                     "git_commit", "track", "wandb_project_name", "wandb_entity", "capture_video", "video_every",
+                     "video_max_steps"} | {"compile"}  # this script's own: how the same update runs
 
 
 class CheckpointError(Exception):
@@ -237,9 +246,10 @@ def load_pybullet_minitaur():
 class MinitaurBulletEnv(gym.Env):
     """pybullet's Minitaur (old gym API) as a gymnasium env: falling over terminates."""
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
 
-    def __init__(self, **kwargs):
+    def __init__(self, render_mode=None, **kwargs):
+        self.render_mode = render_mode
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)
             self._env = load_pybullet_minitaur()(**kwargs)
@@ -257,6 +267,9 @@ class MinitaurBulletEnv(gym.Env):
         obs, reward, done, info = self._env.step(action)
         return np.asarray(obs, dtype=np.float32), float(reward), bool(done), False, info
 
+    def render(self):
+        return np.asarray(self._env.render(mode="rgb_array"), dtype=np.uint8)[..., :3]
+
     def close(self):
         self._env.close()
 
@@ -273,14 +286,58 @@ def register_envs():
         gym.register("MinitaurBulletEnv-v0", entry_point=MinitaurBulletEnv, max_episode_steps=1000)
 
 
-def make_env(env_id):
+def make_env(env_id, render_mode=None):
     def thunk():
-        env = gym.make(env_id)
+        env = gym.make(env_id, **({"render_mode": render_mode} if render_mode else {}))
         if isinstance(env.observation_space, gym.spaces.Dict):  # DeepMind Control
             env = gym.wrappers.FlattenObservation(env)
         return env
 
     return thunk
+
+
+# Videos (--capture-video): a render environment of their own, so the training stream is untouched.
+
+
+def make_render_env(env_id):
+    """One environment that renders rgb_array frames, headless: DeepMind Control through MuJoCo's EGL
+    (MUJOCO_GL=egl, set in main), PyBullet through its CPU renderer; one error line if it cannot."""
+    try:
+        with warnings.catch_warnings():  # imageio-ffmpeg 0.3 imports pkg_resources
+            warnings.simplefilter("ignore")
+            import imageio_ffmpeg
+        imageio_ffmpeg.get_ffmpeg_exe()
+        env = make_env(env_id, render_mode="rgb_array")()
+        env.reset(seed=0)
+        frame = env.render()
+        if frame is None or np.asarray(frame).ndim != 3:
+            raise RuntimeError("the environment renders no rgb_array frames")
+    except Exception as e:
+        usage_error(f"--capture-video: cannot render {env_id} to video ({type(e).__name__}: {e})".splitlines()[0])
+    return env
+
+
+def record_episode(env, policy, path, seed, max_steps=None):
+    """One episode of policy (observation -> action) on env, every frame from the reset on, as an MP4
+    at path (H.264 through imageio-ffmpeg's ffmpeg; written to a temporary name, then renamed).
+    Returns (return, frames)."""
+    import imageio_ffmpeg
+
+    tmp = f"{path}.tmp.mp4"
+    obs, _ = env.reset(seed=seed)
+    frame = np.ascontiguousarray(env.render())
+    video = imageio_ffmpeg.write_frames(tmp, (frame.shape[1], frame.shape[0]), fps=env.metadata.get("render_fps") or 30,
+                                        macro_block_size=1, ffmpeg_log_level="error")
+    video.send(None)
+    video.send(frame)
+    total, steps, done = 0.0, 0, False
+    while not done and steps != max_steps:
+        obs, reward, terminated, truncated, _ = env.step(policy(obs))
+        video.send(np.ascontiguousarray(env.render()))
+        total, steps, done = total + float(reward), steps + 1, terminated or truncated
+    video.close()
+    os.replace(tmp, path)
+    return total, steps + 1
 
 
 class RunningMeanStd:
@@ -518,6 +575,8 @@ def resolve_run(args):
 
 def main(argv=None):
     args = parse_args(argv)
+    if args.capture_video:
+        os.environ.setdefault("MUJOCO_GL", "egl")  # headless DeepMind Control frames; read when dm_control loads
     register_envs()
     if args.env_id not in gym.registry:
         close = difflib.get_close_matches(args.env_id, list(gym.registry), n=3)
@@ -538,6 +597,7 @@ def main(argv=None):
     obs_dim = int(np.prod(envs.single_observation_space.shape))
     act_dim = int(np.prod(envs.single_action_space.shape))
     envs.single_action_space.seed(args.seed)
+    render_env = make_render_env(args.env_id) if args.capture_video else None
     agent = Agent(obs_dim, act_dim).to(device)
     adam_state = new_adam_state(agent)
     learning_rate = torch.tensor(float(args.learning_rate), device=device)  # a tensor: annealing recompiles nothing
@@ -605,6 +665,25 @@ def main(argv=None):
         for old in sorted(glob.glob(os.path.join(checkpoint_dir, "update_*.pt")))[:-2]:
             os.remove(old)  # keep two: the previous one is the fallback if the newest is damaged
         return path
+
+    def record_video(iteration):
+        """The current policy, sampled with a generator of its own, observations normalised by the frozen
+        training statistics."""
+        os.makedirs(os.path.join(run_path, "videos"), exist_ok=True)
+        path = os.path.join(run_path, "videos", f"update_{iteration:06d}.mp4")
+        actor, rng = NumpyActor(agent), np.random.default_rng([args.seed, iteration])
+        mean, std = envs.obs_rms.mean, np.sqrt(envs.obs_rms.var + envs.epsilon)
+
+        def policy(obs):
+            normalised = np.clip((obs - mean) / std, -envs.clip, envs.clip).astype(np.float32)
+            return np.clip(actor.sample(normalised[None], rng)[0], action_low, action_high)
+
+        episode_return, frames = record_episode(render_env, policy, path, args.seed + iteration, args.video_max_steps)
+        print(f"video: {path} ({frames} frames, return {episode_return:.1f})", flush=True)
+        if tracking is not None:
+            import wandb
+
+            tracking.log({"videos/episode": wandb.Video(path, format="mp4"), "global_step": global_step})
 
     # SIGINT / SIGTERM: finish the current update, checkpoint, exit; a second signal exits at once.
     stop_signal = []
@@ -729,6 +808,9 @@ def main(argv=None):
             print(f"update {iteration}/{args.num_iterations}  step {global_step}  SPS {sps}  "
                   f"return (last {RETURN_WINDOW} episodes) {recent_return}", flush=True)
 
+            if args.capture_video and (iteration in (1, args.num_iterations) or iteration % args.video_every == 0):
+                record_video(iteration)
+
             if stop_signal or iteration == args.num_iterations or (
                     args.checkpoint_every and iteration % args.checkpoint_every == 0):
                 last_checkpoint = write_checkpoint(iteration)
@@ -739,6 +821,8 @@ def main(argv=None):
         for sig, handler in previous_handlers.items():
             signal.signal(sig, handler)
         envs.close()
+        if render_env is not None:
+            render_env.close()
         writer.close()
         if tracking is not None:
             tracking.finish()

@@ -19,6 +19,7 @@ import signal
 import subprocess
 import sys
 import time
+import warnings
 from collections import deque
 
 import gymnasium as gym
@@ -120,6 +121,12 @@ def parse_args(argv=None):
                         "(start afresh if none); or a checkpoint path")
     p.add_argument("--save-model", action=argparse.BooleanOptionalAction, default=False,
                    help="write the final model to <run>/model.pt (for scripts/evaluate.py)")
+    p.add_argument("--capture-video", action=argparse.BooleanOptionalAction, default=False,
+                   help="record an episode of the current policy to <run>/videos/update_<N>.mp4 after update 1, "
+                        "every --video-every updates and after the last, on an environment of its own")
+    p.add_argument("--video-every", type=int, default=200, help="updates between videos (--capture-video)")
+    p.add_argument("--video-max-steps", type=int, default=None,
+                   help="end a recorded episode after this many steps (default: the whole episode)")
     p.add_argument("--track", action=argparse.BooleanOptionalAction, default=False,
                    help="also log to Weights & Biases (TensorBoard synced, hyperparameters as config); "
                         "WANDB_MODE=offline writes a local run for `wandb sync`")
@@ -133,12 +140,14 @@ def parse_args(argv=None):
     if args.env_id not in GAMES:
         p.error(f"unknown Procgen game '{args.env_id}' (choose from: {', '.join(GAMES)})")
     positive = ("total_timesteps", "num_envs", "num_steps", "num_minibatches", "update_epochs", "bae_num_augs",
-                "num_eval_envs", "eval_every", "eval_steps", "learning_rate")
+                "num_eval_envs", "eval_every", "eval_steps", "learning_rate", "video_every")
     for name in positive:
         if getattr(args, name) <= 0:
             p.error(f"--{name.replace('_', '-')} must be positive, got {getattr(args, name)}")
     if args.checkpoint_every < 0:
         p.error(f"--checkpoint-every must not be negative, got {args.checkpoint_every}")
+    if args.video_max_steps is not None and args.video_max_steps <= 0:
+        p.error(f"--video-max-steps must be positive, got {args.video_max_steps}")
     if args.num_threads is not None and args.num_threads <= 0:
         p.error(f"--num-threads must be positive, got {args.num_threads}")
     if args.num_levels < 0 or args.start_level < 0:
@@ -173,7 +182,8 @@ def parse_args(argv=None):
 
 # Arguments that may change when a run is resumed; every other one must match.
 RESUMABLE_CHANGES = {"resume", "run_name", "run_dir", "checkpoint_every", "save_model", "cuda", "num_threads",
-                     "git_commit", "track", "wandb_project_name", "wandb_entity"} | {"bae_chunk", "update_chunk"}  # this script's own: how the same update runs
+                     "git_commit", "track", "wandb_project_name", "wandb_entity", "capture_video", "video_every",
+                     "video_max_steps"} | {"bae_chunk", "update_chunk"}  # this script's own: how the same update runs
 
 
 class CheckpointError(Exception):
@@ -273,6 +283,73 @@ class ProcgenVectorEnv(gym.vector.VectorEnv):
 
     def close(self):
         self.env = None
+
+
+# Videos (--capture-video): a render environment of their own, so the training stream is untouched.
+
+
+class ProcgenRenderEnv(gym.Env):
+    """One Procgen env on the training levels with 512x512 rgb_array frames, for videos. Procgen
+    cannot be reset: an episode ends where procgen starts the next, so build one per episode."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 15}
+
+    def __init__(self, args, seed):
+        with contextlib.redirect_stderr(io.StringIO()):
+            from procgen import ProcgenGym3Env
+        self.env = ProcgenGym3Env(num=1, env_name=args.env_id, num_levels=args.num_levels, start_level=args.start_level,
+                                  distribution_mode=args.distribution_mode, rand_seed=seed, render_mode="rgb_array")
+        self.observation_space = gym.spaces.Box(0, 255, (64, 64, 3), np.uint8)
+        self.action_space = gym.spaces.Discrete(15)
+
+    def reset(self, *, seed=None, options=None):
+        return self.env.observe()[1]["rgb"][0], {}
+
+    def step(self, action):
+        self.env.act(np.array([action], dtype=np.int32))
+        reward, obs, first = self.env.observe()
+        return obs["rgb"][0], float(reward[0]), bool(first[0]), False, {}
+
+    def render(self):
+        return self.env.get_info()[0]["rgb"]
+
+
+def make_render_env(args, seed):
+    """A ProcgenRenderEnv, with one error line if it cannot render or no video writer is installed."""
+    try:
+        with warnings.catch_warnings():  # imageio-ffmpeg 0.3 imports pkg_resources
+            warnings.simplefilter("ignore")
+            import imageio_ffmpeg
+        imageio_ffmpeg.get_ffmpeg_exe()
+        env = ProcgenRenderEnv(args, seed)
+        if np.asarray(env.render()).ndim != 3:
+            raise RuntimeError("procgen renders no rgb_array frames")
+    except Exception as e:
+        usage_error(f"--capture-video: cannot render {args.env_id} to video ({type(e).__name__}: {e})".splitlines()[0])
+    return env
+
+
+def record_episode(env, policy, path, seed, max_steps=None):
+    """One episode of policy (observation -> action) on env, every frame from the reset on, as an MP4
+    at path (H.264 through imageio-ffmpeg's ffmpeg; written to a temporary name, then renamed).
+    Returns (return, frames)."""
+    import imageio_ffmpeg
+
+    tmp = f"{path}.tmp.mp4"
+    obs, _ = env.reset(seed=seed)
+    frame = np.ascontiguousarray(env.render())
+    video = imageio_ffmpeg.write_frames(tmp, (frame.shape[1], frame.shape[0]), fps=env.metadata.get("render_fps") or 30,
+                                        macro_block_size=1, ffmpeg_log_level="error")
+    video.send(None)
+    video.send(frame)
+    total, steps, done = 0.0, 0, False
+    while not done and steps != max_steps:
+        obs, reward, terminated, truncated, _ = env.step(policy(obs))
+        video.send(np.ascontiguousarray(env.render()))
+        total, steps, done = total + float(reward), steps + 1, terminated or truncated
+    video.close()
+    os.replace(tmp, path)
+    return total, steps + 1
 
 
 def make_train_envs(args, seed):
@@ -392,6 +469,8 @@ def main(argv=None):
     envs = make_train_envs(args, args.seed + first_iteration - 1)
     reward_normalizer = envs.env  # ClipReward(NormalizeReward(...))
     test_envs = make_test_envs(args, args.seed + 10_000 + first_iteration - 1)
+    if args.capture_video:
+        make_render_env(args, args.seed)  # before training: one error line if videos cannot be made
     agent = Agent(envs.single_action_space.n).to(device, memory_format=torch.channels_last)
     optimizer = torch.optim.Adam(agent.parameters(), lr=args.learning_rate, eps=1e-5, fused=True)
 
@@ -447,6 +526,25 @@ def main(argv=None):
         for old in sorted(glob.glob(os.path.join(checkpoint_dir, "update_*.pt")))[:-2]:
             os.remove(old)  # keep two: the previous one is the fallback if the newest is damaged
         return path
+
+    def record_video(iteration):
+        """The current policy on a fresh render env, its actions sampled with a generator of its own."""
+        os.makedirs(os.path.join(run_path, "videos"), exist_ok=True)
+        path = os.path.join(run_path, "videos", f"update_{iteration:06d}.mp4")
+        generator = torch.Generator().manual_seed(args.seed * 100_003 + iteration)
+
+        def policy(obs):
+            with torch.inference_mode(), autocast():
+                logits = agent(torch.as_tensor(obs, device=device)[None])[0]
+            return torch.multinomial(torch.softmax(logits.float().cpu(), -1), 1, generator=generator).item()
+
+        episode_return, frames = record_episode(ProcgenRenderEnv(args, args.seed + iteration), policy, path,
+                                                args.seed + iteration, args.video_max_steps)
+        print(f"video: {path} ({frames} frames, return {episode_return:.1f})", flush=True)
+        if tracking is not None:
+            import wandb
+
+            tracking.log({"videos/episode": wandb.Video(path, format="mp4"), "global_step": global_step})
 
     # SIGINT / SIGTERM: finish the current update, checkpoint, exit; a second signal exits at once.
     stop_signal = []
@@ -649,6 +747,9 @@ def main(argv=None):
             recent_return = f"{np.mean(recent_returns):.2f}" if recent_returns else "n/a"
             print(f"update {iteration}/{args.num_iterations}  step {global_step}  SPS {sps}  "
                   f"return (last {RETURN_WINDOW} episodes) {recent_return}", flush=True)
+
+            if args.capture_video and (iteration in (1, args.num_iterations) or iteration % args.video_every == 0):
+                record_video(iteration)
 
             if stop_signal or iteration == args.num_iterations or (
                     args.checkpoint_every and iteration % args.checkpoint_every == 0):

@@ -1,6 +1,7 @@
 """Mean and std of the return of a model saved by ppo_continuous_bae.py or ppo_procgen_bae.py.
 
     python scripts/evaluate.py RUN/model.pt [--episodes 10] [--no-greedy] [--seed 0] [--uniform-random]
+                               [--video OUT.mp4]
 
 Takes a final model (--save-model) or a checkpoint; returns are raw
 environment rewards, and no training code runs. --uniform-random evaluates a
@@ -33,23 +34,29 @@ def evaluate_continuous(train_args, saved, args):
     agent.load_state_dict(saved["agent"])
     low, high = env.action_space.low, env.action_space.high
     rng = np.random.default_rng(args.seed)
+
+    @torch.inference_mode()
+    def policy(obs):
+        if args.uniform_random:
+            return rng.uniform(low, high)
+        normalised = np.clip((obs - obs_rms["mean"]) / np.sqrt(obs_rms["var"] + 1e-8), -10, 10)
+        x = torch.as_tensor(normalised, dtype=torch.float32)[None]
+        return np.clip((agent.actor_mean(x) if args.greedy else agent.get_dist(x).sample())[0].numpy(), low, high)
+
     returns = []
-    with torch.inference_mode():
-        for episode in range(args.episodes):
-            obs, _ = env.reset(seed=args.seed + episode)
-            total, done = 0.0, False
-            while not done:
-                normalised = np.clip((obs - obs_rms["mean"]) / np.sqrt(obs_rms["var"] + 1e-8), -10, 10)
-                x = torch.as_tensor(normalised, dtype=torch.float32)[None]
-                if args.uniform_random:
-                    action = rng.uniform(low, high)
-                else:
-                    action = (agent.get_dist(x).sample() if not args.greedy else agent.actor_mean(x))[0].numpy()
-                obs, reward, terminated, truncated, _ = env.step(np.clip(action, low, high))
-                total += float(reward)
-                done = terminated or truncated
-            returns.append(total)
+    for episode in range(args.episodes):
+        obs, _ = env.reset(seed=args.seed + episode)
+        total, done = 0.0, False
+        while not done:
+            obs, reward, terminated, truncated, _ = env.step(policy(obs))
+            total += float(reward)
+            done = terminated or truncated
+        returns.append(total)
     env.close()
+    if args.video:  # the first episode again, on an environment that renders
+        render_env = ppo_continuous_bae.make_render_env(train_args["env_id"])
+        ppo_continuous_bae.record_episode(render_env, policy, args.video, args.seed)
+        render_env.close()
     return {train_args["env_id"]: returns}
 
 
@@ -87,6 +94,16 @@ def evaluate_procgen(train_args, saved, args):
                                               train_args["start_level"], mode, args.seed)
     everything = ppo_procgen_bae.ProcgenVectorEnv(args.episodes, game, 0, 0, mode, args.seed)
     sample = not args.greedy or args.uniform_random  # equal logits: sampling is uniform, argmax is action 0
+    if args.video:  # one episode on the training levels
+        @torch.inference_mode()
+        def policy(obs):
+            logits = agent(torch.as_tensor(obs)[None])[0]
+            return (torch.distributions.Categorical(logits=logits).sample() if sample else logits.argmax(-1)).item()
+
+        video_args = argparse.Namespace(**train_args)
+        ppo_procgen_bae.make_render_env(video_args, args.seed)
+        ppo_procgen_bae.record_episode(ppo_procgen_bae.ProcgenRenderEnv(video_args, args.seed), policy, args.video,
+                                       args.seed)
     return {f"{game} train levels": first_episode_returns(agent, levels, sample),
             f"{game} all levels": first_episode_returns(agent, everything, sample)}
 
@@ -99,6 +116,9 @@ def main():
                    help="the mean (continuous) or argmax (Procgen) action; --no-greedy samples from the policy "
                         "(the training scripts' --eval-greedy means the same)")
     p.add_argument("--seed", type=int, default=0, help="seed of the evaluation episodes")
+    p.add_argument("--video", default=None, metavar="OUT.mp4",
+                   help="also record an episode as a video: the first evaluation episode (continuous), or one on "
+                        "the training levels (Procgen)")
     p.add_argument("--uniform-random", action="store_true",
                    help="evaluate a uniformly random policy on the model's environments instead of the model")
     args = p.parse_args()
@@ -110,6 +130,9 @@ def main():
     except Exception as e:
         p.exit(2, f"evaluate.py: error: cannot read a model from {args.model} ({type(e).__name__})\n")
 
+    if args.video:
+        os.environ.setdefault("MUJOCO_GL", "egl")  # headless DeepMind Control frames
+        os.makedirs(os.path.dirname(os.path.abspath(args.video)), exist_ok=True)
     torch.manual_seed(args.seed)
     evaluate = evaluate_procgen if "distribution_mode" in train_args else evaluate_continuous
     for name, returns in evaluate(train_args, saved, args).items():

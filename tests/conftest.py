@@ -23,5 +23,17 @@ def usage_error_lines(main, flags, monkeypatch, capsys, env_builders):
     return capsys.readouterr().err.strip().splitlines()
 
 
+def video_frames(path):
+    """The number of frames an MP4 decodes to (imageio-ffmpeg), and their size (width, height)."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        import imageio_ffmpeg
+    frames = imageio_ffmpeg.read_frames(str(path))
+    size = next(frames)["size"]
+    return sum(1 for _ in frames), size
+
+
 def pytest_configure(config):
     config.addinivalue_line("markers", "slow: end-to-end training runs; `make test-fast` leaves them out")

@@ -13,7 +13,7 @@ import pytest
 import torch
 
 import ppo_continuous_bae
-from conftest import ROOT, read_scalars
+from conftest import ROOT, read_scalars, video_frames
 
 pytestmark = pytest.mark.slow  # every test here trains
 
@@ -206,12 +206,15 @@ def test_procgen_sigterm_resume_save_model_and_evaluate(tmp_path):
     assert resumed.returncode == 0, resumed.stderr
     assert logged_steps(tmp_path) == list(range(steps_per_update, total + 1, steps_per_update))
     result = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "evaluate.py"),
-                             os.path.join(tmp_path, "run", "model.pt"), "--episodes", "2", "--no-greedy"],
+                             os.path.join(tmp_path, "run", "model.pt"), "--episodes", "2", "--no-greedy",
+                             "--video", str(tmp_path / "eval" / "episode.mp4")],
                             capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr
     lines = result.stdout.strip().splitlines()
     assert lines[0].startswith("starpilot train levels: return ") and lines[1].startswith("starpilot all levels: ")
     assert all("over 2 episodes (sampled actions)" in line for line in lines)
+    frames, size = video_frames(tmp_path / "eval" / "episode.mp4")
+    assert frames >= 2 and size == (512, 512)
     uniform = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "evaluate.py"),
                               os.path.join(tmp_path, "run", "model.pt"), "--episodes", "2", "--uniform-random"],
                              capture_output=True, text=True, timeout=600)

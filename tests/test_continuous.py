@@ -14,7 +14,7 @@ import torch
 from scipy import stats
 
 import ppo_continuous_bae
-from conftest import ROOT, read_scalars, usage_error_lines
+from conftest import ROOT, read_scalars, usage_error_lines, video_frames
 
 # Tiny runs skip torch.compile (a compile per run would dominate them); the compiled update is
 # checked against an eager reference below, and one tiny run trains with it.
@@ -170,6 +170,34 @@ def test_track_without_wandb_is_refused_with_one_line(monkeypatch, capsys):
     err = usage_error_lines(ppo_continuous_bae.main, ["--track"], monkeypatch, capsys,
                             [(ppo_continuous_bae, "make_vector_env")])
     assert len(err) == 1 and "pip install wandb" in err[0], err
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("env_id", ["dm_control/cartpole-three_poles-v0", "HalfCheetahBulletEnv-v0"])
+def test_capture_video_writes_decodable_videos_and_leaves_training_alone(tmp_path, env_id, capsys):
+    flags = ["--env-id", env_id, "--method", "bae", "--seed", "3"]
+    with_video = train(tmp_path / "video", *flags, "--capture-video", "--video-max-steps", "30")
+    printed = [line for line in capsys.readouterr().out.splitlines() if line.startswith("video: ")]
+    videos = sorted((tmp_path / "video" / "run" / "videos").iterdir())
+    assert [v.name for v in videos] == ["update_000001.mp4", "update_000002.mp4"]  # the first update and the last
+    for video, line in zip(videos, printed, strict=True):
+        frames, size = video_frames(video)
+        assert f"{video} ({frames} frames" in line
+        assert 2 <= frames <= 31 and min(size) >= 64  # the reset frame and up to 30 steps
+        if env_id.startswith("dm_control"):
+            assert frames == 31  # its episodes last 1000 steps
+    without = train(tmp_path / "plain", *flags)
+    for tag in ["losses/value_loss", "losses/policy_loss", "losses/approx_kl", "charts/bae_value_gap"]:
+        assert with_video[tag] == without[tag], tag
+
+
+def test_capture_video_of_an_environment_that_cannot_render_is_refused_before_training(tmp_path, capsys):
+    gym.register("tests/NoRender-v0", entry_point=ShortEpisodes)
+    with pytest.raises(SystemExit) as stop:
+        train(tmp_path, "--env-id", "tests/NoRender-v0", "--capture-video")
+    err = capsys.readouterr().err.strip().splitlines()
+    assert stop.value.code == 2 and len(err) == 1 and "--capture-video: cannot render tests/NoRender-v0" in err[0], err
+    assert not os.path.exists(tmp_path / "run")  # nothing trained or logged
 
 
 class ShortEpisodes(gym.Env):

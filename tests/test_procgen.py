@@ -8,7 +8,7 @@ import pytest
 import torch
 
 import ppo_procgen_bae
-from conftest import read_scalars, usage_error_lines
+from conftest import read_scalars, usage_error_lines, video_frames
 
 TINY = ["--num-envs", "4", "--num-steps", "32", "--num-minibatches", "2", "--update-epochs", "1",
         "--total-timesteps", "512", "--num-eval-envs", "4", "--eval-every", "2", "--eval-steps", "100"]
@@ -28,6 +28,18 @@ def test_every_method_trains_and_logs_train_and_test_scalars(tmp_path, method):
         assert all(math.isfinite(v) for _, v in scalars[tag]), tag
     for tag in ["charts/episodic_return", "charts/test_episodic_return", "charts/test_episodic_length"]:
         assert scalars[tag] and all(math.isfinite(v) for _, v in scalars[tag]), tag
+
+
+@pytest.mark.slow
+def test_capture_video_writes_decodable_videos(tmp_path, capsys):
+    ppo_procgen_bae.main([*TINY, "--total-timesteps", "256", "--env-id", "starpilot", "--capture-video",
+                          "--video-max-steps", "40", "--run-dir", str(tmp_path), "--run-name", "run"])
+    printed = [line for line in capsys.readouterr().out.splitlines() if line.startswith("video: ")]
+    videos = sorted((tmp_path / "run" / "videos").iterdir())
+    assert [v.name for v in videos] == ["update_000001.mp4", "update_000002.mp4"]
+    for video, line in zip(videos, printed, strict=True):
+        frames, size = video_frames(video)
+        assert f"{video} ({frames} frames" in line and 2 <= frames <= 41 and size == (512, 512)
 
 
 def parsed(*flags):

@@ -13,7 +13,8 @@ from conftest import ROOT
 TWINS = (ppo_continuous_bae, ppo_procgen_bae)
 # Functions and classes both scripts must define identically.
 SHARED_DEFINITIONS = ["OneLineErrorParser", "usage_error", "CheckpointError", "git_commit", "save_atomically",
-                      "load_checkpoint", "argument_conflicts", "find_checkpoint", "start_tracking"]
+                      "load_checkpoint", "argument_conflicts", "find_checkpoint", "start_tracking",
+                      "record_episode"]
 # Blocks inside main(), from the line that starts with the marker to the next blank or dedented line.
 SHARED_BLOCKS = ["    def request_stop(signum, frame):", "    # On resume, TensorBoard drops", "        if checkpoint[\"args\"].get(\"git_commit\")",
                  "            if stop_signal or iteration == args.num_iterations"]
