@@ -151,6 +151,81 @@ def results_rows(runs, fraction, reps):
     return rows
 
 
+def whole_run_means(by_method, tag):
+    """{method: [mean over all its episodes of each seed]}: the area under its curve, per episode."""
+    return {method: [float(by_method[method][seed][tag][1].mean()) for seed in sorted(by_method[method])
+                     if tag in by_method[method][seed] and len(by_method[method][seed][tag][1])]
+            for method in METHOD_ORDER if method in by_method}
+
+
+def comparison(runs, fraction, reps):
+    """Per environment and over all of them, for the final return and the whole-run mean return:
+    each method's IQM with its 95% stratified-bootstrap CI, and P(BAE > method) with its CI (rliable).
+    The aggregate min-max normalises each environment by all its runs and keeps the seeds that every
+    environment has for that method. Returns (seed rows, comparison rows)."""
+    np.random.seed(1)
+    tag = METRICS["train_return"][0]
+    seed_rows, rows, scores = [], [], {}
+    for env in sorted(runs):
+        for score, values in (("final", final_returns(runs[env], tag, fraction)), ("whole-run mean", whole_run_means(runs[env], tag))):
+            values = {m: v for m, v in values.items() if v}
+            if not values:
+                continue
+            scores[env, score] = values
+            if score == "final":
+                for method, finals in values.items():
+                    for seed, final, mean in zip(sorted(runs[env][method]), finals, whole_run_means(runs[env], tag)[method]):
+                        seed_rows.append({"env": env, "method": method, "seed": seed, "final": final, "whole_run_mean": mean})
+    for score in ("final", "whole-run mean"):
+        tasks = {env: values for (env, kind), values in scores.items() if kind == score}
+        groups = [(env, {m: np.array(v, dtype=float)[:, None] for m, v in values.items()}) for env, values in tasks.items()]
+        if len(tasks) > 1:
+            low = {env: min(min(v) for v in values.values()) for env, values in tasks.items()}
+            high = {env: max(max(v) for v in values.values()) for env, values in tasks.items()}
+            methods = [m for m in METHOD_ORDER if all(m in values for values in tasks.values())]
+            aggregate = {}
+            for method in methods:
+                n = min(len(values[method]) for values in tasks.values())
+                aggregate[method] = np.array([[(values[method][i] - low[env]) / ((high[env] - low[env]) or 1.0)
+                                               for env, values in tasks.items()] for i in range(n)])
+            groups.append(("all (min-max normalised)", aggregate))
+        for env, matrices in groups:
+            iqm, iqm_ci = rly.get_interval_estimates(matrices, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=reps)
+            pairs = {m: (matrices["bae"], matrices[m]) for m in matrices if m != "bae" and "bae" in matrices}
+            p_bae, p_ci = rly.get_interval_estimates(pairs, metrics.probability_of_improvement, reps=reps) if pairs else ({}, {})
+            for method in matrices:
+                rows.append({"env": env, "score": score, "method": method, "seeds": len(matrices[method]),
+                             "iqm": float(iqm[method][0]), "iqm_ci_low": float(iqm_ci[method][0, 0]),
+                             "iqm_ci_high": float(iqm_ci[method][1, 0]),
+                             "p_bae_better": float(np.squeeze(p_bae[method])) if method in pairs else "",
+                             "p_ci_low": float(np.ravel(p_ci[method])[0]) if method in pairs else "",
+                             "p_ci_high": float(np.ravel(p_ci[method])[-1]) if method in pairs else ""})
+    return seed_rows, rows
+
+
+def write_comparison(seed_rows, rows, out, fraction):
+    for name, table in (("seeds", seed_rows), ("comparison", rows)):
+        with open(os.path.join(out, f"{name}.csv"), "w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=list(table[0]) if table else ["env"])
+            writer.writeheader()
+            writer.writerows(table)
+    lines = [f"Train return per seed: final (mean of its last {fraction:.0%} of episodes) and whole-run mean "
+             "(mean of all its episodes: sample efficiency).", "", "| environment | method | seed | final | whole-run mean |",
+             "|---|---|---|---|---|"]
+    lines += [f"| {r['env']} | {r['method'].upper()}-PPO | {r['seed']} | {r['final']:.1f} | {r['whole_run_mean']:.1f} |"
+              for r in seed_rows]
+    lines += ["", "IQM with 95% stratified-bootstrap CIs, and P(BAE > method) with its 95% CI (rliable). The "
+              "aggregate normalises each environment to [0, 1] by the lowest and highest score of all its runs.",
+              "", "| environment | score | method | seeds | IQM [95% CI] | P(BAE > method) [95% CI] |",
+              "|---|---|---|---|---|---|"]
+    for r in rows:
+        p = "" if r["p_bae_better"] == "" else f"{r['p_bae_better']:.2f} [{r['p_ci_low']:.2f}, {r['p_ci_high']:.2f}]"
+        lines.append(f"| {r['env']} | {r['score']} | {r['method'].upper()}-PPO | {r['seeds']} | {r['iqm']:.2f} "
+                     f"[{r['iqm_ci_low']:.2f}, {r['iqm_ci_high']:.2f}] | {p} |")
+    with open(os.path.join(out, "comparison.md"), "w") as f:
+        f.write("\n".join(lines) + "\n")
+
+
 def write_tables(rows, out, fraction):
     fields = ["env", "return", "method", "seeds", "mean", "std", "iqm", "iqm_ci_low", "iqm_ci_high",
               "p_bae_better", "sps"]
@@ -215,7 +290,8 @@ def main():
     plt.close(fig)
 
     write_tables(results_rows(runs, args.final_fraction, args.reps), args.out, args.final_fraction)
-    print(f"wrote {len(panels)} figures, all.png, results.md and results.csv to {args.out}")
+    write_comparison(*comparison(runs, args.final_fraction, args.reps), args.out, args.final_fraction)
+    print(f"wrote {len(panels)} figures, all.png, results.md/.csv, comparison.md/.csv and seeds.csv to {args.out}")
 
 
 if __name__ == "__main__":

@@ -139,6 +139,38 @@ def test_plot_writes_figures_and_a_table_with_the_right_numbers(tmp_path):
     assert "| envA | test | GAE-PPO | 3 | 10.0 +- 5.0 | 10.0 [" in table
 
 
+def test_comparison_tables_per_seed_per_environment_and_aggregated(tmp_path):
+    write_synthetic_runs(tmp_path / "runs")
+    out = tmp_path / "out"
+    result = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "plot.py"), str(tmp_path / "runs"),
+                             "--out", str(out), "--reps", "300"], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    with open(out / "seeds.csv") as f:
+        seeds = {(r["env"], r["method"], int(r["seed"])): r for r in csv.DictReader(f)}
+    assert len(seeds) == 2 * 11
+    for (env, method, seed), row in seeds.items():
+        final = FINALS[method][seed - 1]
+        assert float(row["final"]) == pytest.approx(final)  # the last 2 of 20 episodes
+        assert float(row["whole_run_mean"]) == pytest.approx(2 * final / 20)  # 18 zeros, then two finals
+    with open(out / "comparison.csv") as f:
+        rows = {(r["env"], r["score"], r["method"]): r for r in csv.DictReader(f)}
+    for env in ("envA", "envB", "all (min-max normalised)"):
+        for score in ("final", "whole-run mean"):
+            gae = rows[env, score, "gae"]
+            # Every BAE seed beats every GAE seed, on every environment: P = 1 with no spread.
+            assert float(gae["p_bae_better"]) == float(gae["p_ci_low"]) == float(gae["p_ci_high"]) == 1.0
+            assert rows[env, score, "bae"]["p_bae_better"] == ""
+            drac = rows[env, score, "drac"]
+            assert float(drac["iqm_ci_low"]) <= float(drac["iqm"]) <= float(drac["iqm_ci_high"])
+    # The aggregate: each environment's finals min-max normalised by all its runs (1 to 60), seeds every
+    # environment has (all here); both environments alike, so BAE's IQM is that of its normalised seeds.
+    aggregate = rows["all (min-max normalised)", "final", "bae"]
+    normalised = (np.array(FINALS["bae"] * 2) - 1.0) / 59.0
+    assert int(aggregate["seeds"]) == 3 and int(rows["all (min-max normalised)", "final", "drac"]["seeds"]) == 2
+    assert float(aggregate["iqm"]) == pytest.approx(np.mean(np.sort(normalised)[1:-1]))  # 6 values: the IQM trims one from each end
+    assert "| all (min-max normalised) | final | BAE-PPO | 3 |" in (out / "comparison.md").read_text()
+
+
 def test_grid_rows_hold_only_the_panels_each_environment_has(tmp_path):
     sys.path.insert(0, os.path.join(ROOT, "scripts"))
     import plot
@@ -165,11 +197,14 @@ def test_envs_selects_a_subset_of_the_preset():
     assert len(lines) == 4 * 3 and all("--env-id HalfCheetahBulletEnv-v0" in line for line in lines)
 
 
-def test_committed_results_regenerate_from_the_committed_logs(tmp_path):
-    """docs/results/results.csv is what scripts/plot.py makes of docs/results/runs (RESULTS.md's command)."""
+@pytest.mark.parametrize("runs,table", [("runs", "results.csv"), ("speedup_check", "speedup_check/results.csv"),
+                                        ("2M", "2M/results.csv")])
+def test_committed_results_regenerate_from_the_committed_logs(tmp_path, runs, table):
+    """Each committed results.csv is what scripts/plot.py makes of the committed event files (RESULTS.md's
+    and BENCHMARKS.md's commands)."""
     docs = os.path.join(ROOT, "docs", "results")
-    result = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "plot.py"), os.path.join(docs, "runs"),
+    result = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "plot.py"), os.path.join(docs, runs),
                              "--out", str(tmp_path)], capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
-    with open(os.path.join(docs, "results.csv")) as committed, open(tmp_path / "results.csv") as regenerated:
+    with open(os.path.join(docs, table)) as committed, open(tmp_path / "results.csv") as regenerated:
         assert list(csv.DictReader(regenerated)) == list(csv.DictReader(committed))
