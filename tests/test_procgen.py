@@ -40,6 +40,12 @@ def test_capture_video_writes_decodable_videos(tmp_path, capsys):
     for video, line in zip(videos, printed, strict=True):
         frames, size = video_frames(video)
         assert f"{video} ({frames} frames" in line and 2 <= frames <= 41 and size == (512, 512)
+    # The videos' own env and generator leave training alone: the same losses without them.
+    ppo_procgen_bae.main([*TINY, "--total-timesteps", "256", "--env-id", "starpilot", "--run-dir", str(tmp_path),
+                          "--run-name", "plain"])
+    with_video, without = (read_scalars(os.path.join(tmp_path, name)) for name in ("run", "plain"))
+    for tag in ["losses/value_loss", "losses/policy_loss", "losses/approx_kl", "charts/bae_value_gap"]:
+        assert with_video[tag] == without[tag], tag
 
 
 def parsed(*flags):
