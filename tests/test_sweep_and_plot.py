@@ -208,3 +208,17 @@ def test_committed_results_regenerate_from_the_committed_logs(tmp_path, runs, ta
     assert result.returncode == 0, result.stderr
     with open(os.path.join(docs, table)) as committed, open(tmp_path / "results.csv") as regenerated:
         assert list(csv.DictReader(regenerated)) == list(csv.DictReader(committed))
+
+
+def test_paper_budget_stages_run_in_order_and_unknown_stages_are_refused(tmp_path):
+    script = os.path.join(ROOT, "scripts", "paper_budget.sh")
+    result = subprocess.run(["bash", script, "--dry-run", str(tmp_path), "1", "4"], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    lines = result.stdout.strip().splitlines()
+    names = [line.split("--run-name ")[1].split()[0] for line in lines]
+    assert names == ([f"dm_control-cartpole-three_poles-v0__{m}__{s}" for s in range(1, 6) for m in ("gae", "bae")]
+                     + [f"HalfCheetahBulletEnv-v0__{m}__{s}" for s in range(1, 6) for m in ("gae", "bae")]
+                     + [f"MinitaurBulletEnv-v0__{m}__{s}" for s in range(1, 4) for m in ("gae", "bae")])
+    assert all("--total-timesteps 2000000" in line and f"--run-dir {tmp_path} " in line for line in lines)
+    refused = subprocess.run(["bash", script, str(tmp_path), "1", "7"], capture_output=True, text=True)
+    assert refused.returncode == 2 and "unknown stage '7'" in refused.stderr and not os.listdir(tmp_path)
