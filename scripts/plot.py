@@ -175,7 +175,11 @@ def comparison(runs, fraction, reps):
             if score == "final":
                 for method, finals in values.items():
                     for seed, final, mean in zip(sorted(runs[env][method]), finals, whole_run_means(runs[env], tag)[method]):
-                        seed_rows.append({"env": env, "method": method, "seed": seed, "final": final, "whole_run_mean": mean})
+                        logs = runs[env][method][seed]
+                        losses = {f"{key}_mean": float(logs[METRICS[key][0]][1].mean()) if METRICS[key][0] in logs
+                                  else float("nan") for key in ("value_loss", "policy_loss")}
+                        seed_rows.append({"env": env, "method": method, "seed": seed, "final": final,
+                                          "whole_run_mean": mean, **losses})
     for score in ("final", "whole-run mean"):
         tasks = {env: values for (env, kind), values in scores.items() if kind == score}
         groups = [(env, {m: np.array(v, dtype=float)[:, None] for m, v in values.items()}) for env, values in tasks.items()]
@@ -209,11 +213,12 @@ def write_comparison(seed_rows, rows, out, fraction):
             writer = csv.DictWriter(f, fieldnames=list(table[0]) if table else ["env"])
             writer.writeheader()
             writer.writerows(table)
-    lines = [f"Train return per seed: final (mean of its last {fraction:.0%} of episodes) and whole-run mean "
-             "(mean of all its episodes: sample efficiency).", "", "| environment | method | seed | final | whole-run mean |",
-             "|---|---|---|---|---|"]
-    lines += [f"| {r['env']} | {r['method'].upper()}-PPO | {r['seed']} | {r['final']:.1f} | {r['whole_run_mean']:.1f} |"
-              for r in seed_rows]
+    lines = [f"Per seed: train return, final (mean of its last {fraction:.0%} of episodes) and whole-run mean "
+             "(mean of all its episodes: sample efficiency); the mean over all updates of the logged value and "
+             "policy losses.", "", "| environment | method | seed | final | whole-run mean | value loss | policy loss |",
+             "|---|---|---|---|---|---|---|"]
+    lines += [f"| {r['env']} | {r['method'].upper()}-PPO | {r['seed']} | {r['final']:.1f} | {r['whole_run_mean']:.1f} | "
+              f"{r['value_loss_mean']:.4f} | {r['policy_loss_mean']:.4f} |" for r in seed_rows]
     lines += ["", "IQM with 95% stratified-bootstrap CIs, and P(BAE > method) with its 95% CI (rliable). The "
               "aggregate normalises each environment to [0, 1] by the lowest and highest score of all its runs.",
               "", "| environment | score | method | seeds | IQM [95% CI] | P(BAE > method) [95% CI] |",

@@ -152,6 +152,8 @@ def test_comparison_tables_per_seed_per_environment_and_aggregated(tmp_path):
         final = FINALS[method][seed - 1]
         assert float(row["final"]) == pytest.approx(final)  # the last 2 of 20 episodes
         assert float(row["whole_run_mean"]) == pytest.approx(2 * final / 20)  # 18 zeros, then two finals
+        assert float(row["value_loss_mean"]) == pytest.approx(np.mean([1.0 / u for u in range(1, 5)]))
+        assert float(row["policy_loss_mean"]) == pytest.approx(-0.025)
     with open(out / "comparison.csv") as f:
         rows = {(r["env"], r["score"], r["method"]): r for r in csv.DictReader(f)}
     for env in ("envA", "envB", "all (min-max normalised)"):
