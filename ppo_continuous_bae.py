@@ -440,11 +440,10 @@ class Agent(nn.Module):
         return Normal(mean, self.actor_logstd.expand_as(mean).exp(), validate_args=False)
 
 
-
 class NumpyActor:
     """A snapshot of the actor for the rollout, in numpy: one observation through the 64-64
-    mean MLP costs a few microseconds in numpy against about 30 in torch, whose per-op
-    dispatch outweighs the arithmetic at this size. Taken afresh before every rollout."""
+    mean MLP takes numpy a few microseconds, several times less than torch's per-op dispatch
+    costs at this size. Taken afresh before every rollout."""
 
     def __init__(self, agent):
         self.layers = [(layer.weight.detach().cpu().numpy().T.copy(), layer.bias.detach().cpu().numpy().copy())
@@ -463,7 +462,8 @@ class NumpyActor:
 
 # PPO update, one minibatch: loss, gradients, gradient clipping and Adam in one function, so that
 # torch.compile (--compile) makes them one graph. At 64-64 MLPs the eager update is per-op
-# overhead, not arithmetic: about 1.2 ms per minibatch eager against 0.3 ms compiled here.
+# overhead, not arithmetic: about 1.4 ms per minibatch eager against 0.27 ms compiled here
+# (scripts/bench_continuous.py --minibatch-steps).
 
 
 def ppo_loss(agent, mb, args):
