@@ -20,7 +20,7 @@ train: setup
 test: setup
 	$(PY) -m pytest -q tests
 
-# The tests without the end-to-end training runs (marked slow): under a minute.
+# The tests without the end-to-end runs (marked slow: training, the sweep tool, the committed tables).
 test-fast: setup
 	$(PY) -m pytest -q -m "not slow" tests
 

@@ -199,6 +199,7 @@ def test_envs_selects_a_subset_of_the_preset():
     assert len(lines) == 4 * 3 and all("--env-id HalfCheetahBulletEnv-v0" in line for line in lines)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("runs,table", [("runs", "results.csv"), ("speedup_check", "speedup_check/results.csv"),
                                         ("2M", "2M/results.csv")])
 def test_committed_results_regenerate_from_the_committed_logs(tmp_path, runs, table):
