@@ -150,10 +150,11 @@ def test_rollout_actor_samples_the_agents_gaussian():
 
 
 @pytest.mark.slow
-def test_track_writes_an_offline_wandb_run_with_the_logs_and_config(tmp_path):
+def test_track_writes_an_offline_wandb_run_with_the_logs_config_and_videos(tmp_path):
     env = {**os.environ, "WANDB_MODE": "offline", "WANDB_DIR": str(tmp_path), "WANDB_SILENT": "true"}
     result = subprocess.run([sys.executable, os.path.join(ROOT, "ppo_continuous_bae.py"), *TINY, "--track",
-                             "--wandb-project-name", "tests", "--run-dir", str(tmp_path / "runs"), "--run-name", "run"],
+                             "--wandb-project-name", "tests", "--capture-video", "--video-max-steps", "10",
+                             "--run-dir", str(tmp_path / "runs"), "--run-name", "run"],
                             cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
     [run] = glob.glob(str(tmp_path / "wandb" / "offline-run-*"))
@@ -162,6 +163,8 @@ def test_track_writes_an_offline_wandb_run_with_the_logs_and_config(tmp_path):
     [record] = glob.glob(os.path.join(run, "run-*.wandb"))
     data = open(record, "rb").read()
     assert b"learning_rate" in data and b"bae_value_target" in data and b"tests" in data
+    uploaded = glob.glob(os.path.join(run, "files", "media", "videos", "**", "*.mp4"), recursive=True)
+    assert len(uploaded) == 2 and all(video_frames(path)[0] == 11 for path in uploaded)  # updates 1 and 2
 
 
 def test_track_without_wandb_is_refused_with_one_line(monkeypatch, capsys):
