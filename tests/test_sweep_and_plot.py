@@ -109,12 +109,18 @@ def write_synthetic_runs(runs_dir):
     os.makedirs(os.path.join(runs_dir, "logs"))  # not a run folder: ignored
 
 
-def test_plot_writes_figures_and_a_table_with_the_right_numbers(tmp_path):
+def plot_synthetic_runs(tmp_path, reps):
+    """scripts/plot.py on write_synthetic_runs' logs; the output folder."""
     write_synthetic_runs(tmp_path / "runs")
     out = tmp_path / "out"
     result = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "plot.py"), str(tmp_path / "runs"),
-                             "--out", str(out), "--reps", "500"], capture_output=True, text=True)
+                             "--out", str(out), "--reps", str(reps)], capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
+    return out
+
+
+def test_plot_writes_figures_and_a_table_with_the_right_numbers(tmp_path):
+    out = plot_synthetic_runs(tmp_path, reps=500)
     for env in ("envA", "envB"):
         for metric in ("train_return", "policy_loss", "value_loss"):
             assert os.path.getsize(out / f"{env}__{metric}.png") > 1000
@@ -140,11 +146,7 @@ def test_plot_writes_figures_and_a_table_with_the_right_numbers(tmp_path):
 
 
 def test_comparison_tables_per_seed_per_environment_and_aggregated(tmp_path):
-    write_synthetic_runs(tmp_path / "runs")
-    out = tmp_path / "out"
-    result = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "plot.py"), str(tmp_path / "runs"),
-                             "--out", str(out), "--reps", "300"], capture_output=True, text=True)
-    assert result.returncode == 0, result.stderr
+    out = plot_synthetic_runs(tmp_path, reps=300)
     with open(out / "seeds.csv") as f:
         seeds = {(r["env"], r["method"], int(r["seed"])): r for r in csv.DictReader(f)}
     assert len(seeds) == 2 * 11
