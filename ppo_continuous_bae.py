@@ -377,6 +377,10 @@ class NormalizeObservationReward(gym.vector.VectorWrapper):
 
     def normalize_obs(self, obs):
         self.obs_rms.update(obs)
+        return self.normalized(obs)
+
+    def normalized(self, obs):
+        """obs normalised by the current statistics, which it leaves unchanged."""
         normalised = (obs - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + self.epsilon)
         return np.clip(normalised, -self.clip, self.clip).astype(np.float32)
 
@@ -672,11 +676,9 @@ def main(argv=None):
         os.makedirs(os.path.join(run_path, "videos"), exist_ok=True)
         path = os.path.join(run_path, "videos", f"update_{iteration:06d}.mp4")
         actor, rng = NumpyActor(agent), np.random.default_rng([args.seed, iteration])
-        mean, std = envs.obs_rms.mean, np.sqrt(envs.obs_rms.var + envs.epsilon)
 
         def policy(obs):
-            normalised = np.clip((obs - mean) / std, -envs.clip, envs.clip).astype(np.float32)
-            return np.clip(actor.sample(normalised[None], rng)[0], action_low, action_high)
+            return np.clip(actor.sample(envs.normalized(obs[None]), rng)[0], action_low, action_high)
 
         episode_return, frames = record_episode(render_env, policy, path, args.seed + iteration, args.video_max_steps)
         print(f"video: {path} ({frames} frames, return {episode_return:.1f})", flush=True)
