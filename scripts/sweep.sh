@@ -9,7 +9,7 @@
 # --envs and --methods run comma-separated subsets with the preset's script and settings. Runs go
 # environment by environment, seed by seed: every method's seed 1 before any seed 2, so that a
 # partial sweep stays balanced. Each run is named <env>__<method>__<seed> under --run-dir
-# (default runs/PRESET), logs to <run-dir>/logs/<name>.log and is marked
+# (default runs/PRESET), logs to <run-dir>/logs/<name>.log (appending when resumed) and is marked
 # <run-dir>/logs/<name>.done when it finishes, so a
 # stopped sweep started again skips finished runs and resumes the others from their checkpoints
 # (--resume auto).
@@ -118,7 +118,7 @@ if [ "$slurm" = 1 ]; then
     echo ")"
     echo 'name=${names[$SLURM_ARRAY_TASK_ID]}'
     echo "[ -e \"$run_dir/logs/\$name.done\" ] && { echo \"\$name finished already\"; exit 0; }"
-    echo "eval \"\${commands[\$SLURM_ARRAY_TASK_ID]}\" > \"$run_dir/logs/\$name.log\" 2>&1"
+    echo "eval \"\${commands[\$SLURM_ARRAY_TASK_ID]}\" >> \"$run_dir/logs/\$name.log\" 2>&1"
     echo "touch \"$run_dir/logs/\$name.done\""
   } > "$job"
   echo "wrote $job (${#commands[@]} array tasks)"
@@ -129,7 +129,7 @@ fi
 export OMP_NUM_THREADS=$threads MKL_NUM_THREADS=$threads
 run_one() {
   local name=$1 cmd=$2 status=0
-  eval "$cmd" > "$run_dir/logs/$name.log" 2>&1 || status=$?
+  eval "$cmd" >> "$run_dir/logs/$name.log" 2>&1 || status=$?
   if [ "$status" = 0 ]; then
     touch "$run_dir/logs/$name.done"; echo "done    $name"
   else

@@ -227,3 +227,42 @@ def test_paper_budget_stages_run_in_order_and_unknown_stages_are_refused(tmp_pat
     assert all("--total-timesteps 2000000" in line and f"--run-dir {tmp_path} " in line for line in lines)
     refused = subprocess.run(["bash", script, str(tmp_path), "1", "7"], capture_output=True, text=True)
     assert refused.returncode == 2 and "unknown stage '7'" in refused.stderr and not os.listdir(tmp_path)
+
+
+def test_a_run_started_again_appends_to_its_log(tmp_path):
+    # A stand-in for python: the first call of each run fails (as a stopped run would), the second finishes.
+    fake = tmp_path / "fake_python"
+    fake.write_text('#!/usr/bin/env bash\nmark="$FAKE_MARKS/$(echo "$*" | md5sum | cut -c1-8)"\n'
+                    'if [ -e "$mark" ]; then echo "second part"; else touch "$mark"; echo "first part"; exit 1; fi\n')
+    fake.chmod(0o755)
+    (tmp_path / "marks").mkdir()
+    env = {**os.environ, "PYTHON": str(fake), "FAKE_MARKS": str(tmp_path / "marks")}
+    run_dir = tmp_path / "runs"
+    first = sweep("smoke", "--methods", "gae", "--run-dir", str(run_dir), env=env)
+    assert first.returncode == 1 and "FAILED" in first.stdout
+    again = sweep("smoke", "--methods", "gae", "--run-dir", str(run_dir), env=env)
+    assert again.returncode == 0, again.stdout + again.stderr
+    log = (run_dir / "logs" / "dm_control-cartpole-three_poles-v0__gae__1.log").read_text()
+    assert log == "first part\nsecond part\n"
+
+
+def test_collect_runs_copies_the_event_files_and_logs_of_finished_runs_only(tmp_path):
+    run_dir, dest = tmp_path / "runs", tmp_path / "dest"
+    for name, finished in (("env__gae__1", True), ("env__bae__1", False)):
+        (run_dir / name / "checkpoints").mkdir(parents=True)
+        (run_dir / name / "events.out.tfevents.1.host").write_text(f"events of {name}")
+        (run_dir / name / "checkpoints" / "latest.pt").write_text("checkpoint")
+        (run_dir / "logs").mkdir(exist_ok=True)
+        (run_dir / "logs" / f"{name}.log").write_text(f"stdout of {name}")
+        if finished:
+            (run_dir / "logs" / f"{name}.done").touch()
+    script = os.path.join(ROOT, "scripts", "collect_runs.sh")
+    for _ in range(2):  # collecting again replaces what is there
+        result = subprocess.run(["bash", script, str(run_dir), str(dest)], capture_output=True, text=True)
+        assert result.returncode == 0, result.stderr
+        assert result.stdout == "env__gae__1\n"
+    assert sorted(os.listdir(dest)) == ["env__gae__1"]
+    assert sorted(os.listdir(dest / "env__gae__1")) == ["events.out.tfevents.1.host", "train.log"]
+    assert (dest / "env__gae__1" / "train.log").read_text() == "stdout of env__gae__1"
+    refused = subprocess.run(["bash", script, str(tmp_path / "nowhere"), str(dest)], capture_output=True, text=True)
+    assert refused.returncode == 2 and "no sweep logs" in refused.stderr
