@@ -13,7 +13,8 @@ environment, the final train return and, where logged, test return (each
 seed's mean over the last --final-fraction of its episodes): mean +- std across
 seeds, the interquartile mean with a 95% stratified-bootstrap confidence
 interval, the probability that BAE improves on each baseline (rliable), and
-the mean across seeds of each run's last logged SPS.
+the mean across seeds of each run's SPS (its steps over its running time,
+the time between a stop and a resume left out; run_sps).
 """
 
 import argparse
@@ -65,13 +66,28 @@ def load_runs(runs_dir):
         key = parse_run_name(name)
         if key is None or not os.path.isdir(os.path.join(runs_dir, name)):
             continue
-        scalars = read_scalars(os.path.join(runs_dir, name))
+        scalars = read_scalars(os.path.join(runs_dir, name), wall_time=True)
         env, method, seed = key
         runs[env][method][seed] = {
-            tag: (np.array([step for step, _ in scalars[tag]]), np.array([value for _, value in scalars[tag]]))
+            tag: tuple(np.array(column) for column in zip(*scalars[tag]))[:2]
             for tag in [t for t, _ in METRICS.values()] + [SPS_TAG] if tag in scalars
         }
+        if SPS_TAG in scalars:
+            runs[env][method][seed]["run_sps"] = run_sps(*map(np.array, zip(*scalars[SPS_TAG])))
     return runs
+
+
+def run_sps(steps, sps, wall_times, restart_gap=60.0):
+    """Steps per second over a whole run, resumed or not, from its logged SPS (each the average
+    since the process started) and their wall times. The time between two logged updates counts
+    in full, except where the run was stopped and resumed in between (the time exceeds what the
+    later SPS accounts for by more than restart_gap seconds): there only the resumed process's
+    own time counts, step gap / SPS."""
+    elapsed = steps[0] / sps[0]
+    for step_gap, time_gap, speed in zip(np.diff(steps), np.diff(wall_times), sps[1:]):
+        own_time = step_gap / speed
+        elapsed += own_time if time_gap > own_time + restart_gap else time_gap
+    return float(steps[-1] / elapsed)
 
 
 def binned(steps, values, edges):
@@ -142,7 +158,7 @@ def results_rows(runs, fraction, reps):
                    "std": np.std(values, ddof=1) if len(values) > 1 else 0.0,
                    "iqm": float(iqm[method][0]), "iqm_ci_low": float(ci[method][0, 0]),
                    "iqm_ci_high": float(ci[method][1, 0]), "p_bae_better": "", "sps": ""}
-            sps = [d[SPS_TAG][1][-1] for d in runs[env][method].values() if SPS_TAG in d]
+            sps = [d["run_sps"] for d in runs[env][method].values() if "run_sps" in d]
             if sps:
                 row["sps"] = float(np.mean(sps))
             if method != "bae" and "bae" in scores:
@@ -179,7 +195,7 @@ def comparison(runs, fraction, reps):
                         losses = {f"{key}_mean": float(logs[METRICS[key][0]][1].mean()) if METRICS[key][0] in logs
                                   else float("nan") for key in ("value_loss", "policy_loss")}
                         seed_rows.append({"env": env, "method": method, "seed": seed, "final": final,
-                                          "whole_run_mean": mean, **losses})
+                                          "whole_run_mean": mean, **losses, "sps": logs.get("run_sps", float("nan"))})
     for score in ("final", "whole-run mean"):
         tasks = {env: values for (env, kind), values in scores.items() if kind == score}
         groups = [(env, {m: np.array(v, dtype=float)[:, None] for m, v in values.items()}) for env, values in tasks.items()]
@@ -215,10 +231,11 @@ def write_comparison(seed_rows, rows, out, fraction):
             writer.writerows(table)
     lines = [f"Per seed: train return, final (mean of its last {fraction:.0%} of episodes) and whole-run mean "
              "(mean of all its episodes: sample efficiency); the mean over all updates of the logged value and "
-             "policy losses.", "", "| environment | method | seed | final | whole-run mean | value loss | policy loss |",
-             "|---|---|---|---|---|---|---|"]
+             "policy losses; the run's SPS over its running time.", "",
+             "| environment | method | seed | final | whole-run mean | value loss | policy loss | SPS |",
+             "|---|---|---|---|---|---|---|---|"]
     lines += [f"| {r['env']} | {r['method'].upper()}-PPO | {r['seed']} | {r['final']:.1f} | {r['whole_run_mean']:.1f} | "
-              f"{r['value_loss_mean']:.4f} | {r['policy_loss_mean']:.4f} |" for r in seed_rows]
+              f"{r['value_loss_mean']:.4f} | {r['policy_loss_mean']:.4f} | {r['sps']:.0f} |" for r in seed_rows]
     lines += ["", "IQM with 95% stratified-bootstrap CIs, and P(BAE > method) with its 95% CI (rliable). The "
               "aggregate normalises each environment to [0, 1] by the lowest and highest score of all its runs.",
               "", "| environment | score | method | seeds | IQM [95% CI] | P(BAE > method) [95% CI] |",

@@ -3,8 +3,9 @@
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 
-def read_scalars(run_path):
-    """{tag: [(step, value), ...]} from the event files under run_path."""
+def read_scalars(run_path, wall_time=False):
+    """{tag: [(step, value), ...]} from the event files under run_path; (step, value, wall_time) with wall_time."""
     accumulator = EventAccumulator(run_path, size_guidance={"scalars": 0})
     accumulator.Reload()
-    return {tag: [(e.step, e.value) for e in accumulator.Scalars(tag)] for tag in accumulator.Tags()["scalars"]}
+    return {tag: [(e.step, e.value, e.wall_time) if wall_time else (e.step, e.value) for e in accumulator.Scalars(tag)]
+            for tag in accumulator.Tags()["scalars"]}

@@ -104,7 +104,8 @@ def write_synthetic_runs(runs_dir):
                 for update in range(1, 5):
                     writer.add_scalar("losses/policy_loss", -0.01 * update, update * 500)
                     writer.add_scalar("losses/value_loss", 1.0 / update, update * 500)
-                    writer.add_scalar("charts/SPS", 100.0 * seed + update, update * 500)  # last: 100 seed + 4
+                    sps = 100.0 * seed + 4  # a steady speed, logged at the matching wall times
+                    writer.add_scalar("charts/SPS", sps, update * 500, walltime=1.8e9 + update * 500 / sps)
                 writer.close()
     os.makedirs(os.path.join(runs_dir, "logs"))  # not a run folder: ignored
 
@@ -156,6 +157,7 @@ def test_comparison_tables_per_seed_per_environment_and_aggregated(tmp_path):
         assert float(row["whole_run_mean"]) == pytest.approx(2 * final / 20)  # 18 zeros, then two finals
         assert float(row["value_loss_mean"]) == pytest.approx(np.mean([1.0 / u for u in range(1, 5)]))
         assert float(row["policy_loss_mean"]) == pytest.approx(-0.025)
+        assert float(row["sps"]) == pytest.approx(100.0 * seed + 4)
     with open(out / "comparison.csv") as f:
         rows = {(r["env"], r["score"], r["method"]): r for r in csv.DictReader(f)}
     for env in ("envA", "envB", "all (min-max normalised)"):
@@ -187,6 +189,18 @@ def test_grid_rows_hold_only_the_panels_each_environment_has(tmp_path):
     assert titles == [["envA: train return", "envA: test return", "envA: policy loss", "envA: value loss"],
                       ["envB: train return", "envB: policy loss", "envB: value loss"]]
     assert all(ax.axison and ax.lines for row in rows for ax in row.axes)
+
+
+def test_run_sps_leaves_out_the_time_between_a_stop_and_a_resume():
+    from plot import run_sps
+
+    # 100 SPS to step 3000 (what was logged after that checkpoint is purged when the run resumes from it),
+    # then a resume 970 s later: 10 s to start, 200 SPS after. Running time 30 s + 25 s.
+    steps = np.array([1000, 2000, 3000, 4000, 5000, 6000])
+    wall_times = np.array([10.0, 20.0, 30.0, 1015.0, 1020.0, 1025.0])
+    sps = np.array([100.0, 100.0, 100.0, 1000 / 15, 2000 / 20, 3000 / 25])  # each since its process started
+    assert run_sps(steps, sps, wall_times) == pytest.approx(6000 / 55)
+    assert run_sps(steps[:3], sps[:3], wall_times[:3]) == pytest.approx(100.0)
 
 
 def test_plot_refuses_a_folder_without_runs(tmp_path):
