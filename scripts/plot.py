@@ -223,13 +223,46 @@ def comparison(runs, fraction, reps):
     return seed_rows, rows
 
 
+def iqm_text(r):
+    return f"{r['iqm']:.2f} [{r['iqm_ci_low']:.2f}, {r['iqm_ci_high']:.2f}]"
+
+
+def p_bae_text(r):
+    return "" if r["p_bae_better"] == "" else f"{r['p_bae_better']:.2f} [{r['p_ci_low']:.2f}, {r['p_ci_high']:.2f}]"
+
+
+def spread_text(values, decimals):
+    std = np.std(values, ddof=1) if len(values) > 1 else 0.0
+    return f"{np.mean(values):.{decimals}f} +- {std:.{decimals}f}"
+
+
+def summary_lines(seed_rows, rows):
+    """One row per environment and method: the seeds' returns and losses, with the IQMs and P(BAE > method)."""
+    estimates = {(r["env"], r["score"], r["method"]): r for r in rows}
+    lines = ["Per environment and method: final return (mean +- std over seeds, IQM and P(BAE > method) with "
+             "95% CIs), the same for the whole-run mean return, each seed's mean value and policy loss "
+             "(mean +- std over seeds) and SPS (mean over seeds).", "",
+             "| environment | method | seeds | final | final IQM | P(BAE > method), final | whole-run IQM | "
+             "P(BAE > method), whole-run | value loss | policy loss | SPS |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for env, method in dict.fromkeys((r["env"], r["method"]) for r in seed_rows):
+        seeds = [r for r in seed_rows if (r["env"], r["method"]) == (env, method)]
+        final, whole = estimates[env, "final", method], estimates[env, "whole-run mean", method]
+        lines.append(f"| {env} | {method.upper()}-PPO | {len(seeds)} | {spread_text([r['final'] for r in seeds], 1)} | "
+                     f"{iqm_text(final)} | {p_bae_text(final)} | {iqm_text(whole)} | {p_bae_text(whole)} | "
+                     f"{spread_text([r['value_loss_mean'] for r in seeds], 4)} | "
+                     f"{spread_text([r['policy_loss_mean'] for r in seeds], 4)} | "
+                     f"{np.mean([r['sps'] for r in seeds]):.0f} |")
+    return lines
+
+
 def write_comparison(seed_rows, rows, out, fraction):
     for name, table in (("seeds", seed_rows), ("comparison", rows)):
         with open(os.path.join(out, f"{name}.csv"), "w", newline="") as f:
             writer = csv.DictWriter(f, fieldnames=list(table[0]) if table else ["env"])
             writer.writeheader()
             writer.writerows(table)
-    lines = [f"Per seed: train return, final (mean of its last {fraction:.0%} of episodes) and whole-run mean "
+    lines = summary_lines(seed_rows, rows) + [""]
+    lines += [f"Per seed: train return, final (mean of its last {fraction:.0%} of episodes) and whole-run mean "
              "(mean of all its episodes: sample efficiency); the mean over all updates of the logged value and "
              "policy losses; the run's SPS over its running time.", "",
              "| environment | method | seed | final | whole-run mean | value loss | policy loss | SPS |",
@@ -240,10 +273,8 @@ def write_comparison(seed_rows, rows, out, fraction):
               "aggregate normalises each environment to [0, 1] by the lowest and highest score of all its runs.",
               "", "| environment | score | method | seeds | IQM [95% CI] | P(BAE > method) [95% CI] |",
               "|---|---|---|---|---|---|"]
-    for r in rows:
-        p = "" if r["p_bae_better"] == "" else f"{r['p_bae_better']:.2f} [{r['p_ci_low']:.2f}, {r['p_ci_high']:.2f}]"
-        lines.append(f"| {r['env']} | {r['score']} | {r['method'].upper()}-PPO | {r['seeds']} | {r['iqm']:.2f} "
-                     f"[{r['iqm_ci_low']:.2f}, {r['iqm_ci_high']:.2f}] | {p} |")
+    lines += [f"| {r['env']} | {r['score']} | {r['method'].upper()}-PPO | {r['seeds']} | {iqm_text(r)} | {p_bae_text(r)} |"
+              for r in rows]
     with open(os.path.join(out, "comparison.md"), "w") as f:
         f.write("\n".join(lines) + "\n")
 

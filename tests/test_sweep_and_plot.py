@@ -174,7 +174,14 @@ def test_comparison_tables_per_seed_per_environment_and_aggregated(tmp_path):
     normalised = (np.array(FINALS["bae"] * 2) - 1.0) / 59.0
     assert int(aggregate["seeds"]) == 3 and int(rows["all (min-max normalised)", "final", "drac"]["seeds"]) == 2
     assert float(aggregate["iqm"]) == pytest.approx(np.mean(np.sort(normalised)[1:-1]))  # 6 values: the IQM trims one from each end
-    assert "| all (min-max normalised) | final | BAE-PPO | 3 |" in (out / "comparison.md").read_text()
+    text = (out / "comparison.md").read_text()
+    assert "| all (min-max normalised) | final | BAE-PPO | 3 |" in text
+    # The summary: one row per environment and method, its numbers those of the tables below it.
+    bae = rows["envA", "final", "bae"]
+    assert f"| envA | BAE-PPO | 3 | 50.0 +- 10.0 | {float(bae['iqm']):.2f} [" in text
+    gae_whole = rows["envA", "whole-run mean", "gae"]
+    assert (f"| {float(gae_whole['iqm']):.2f} [{float(gae_whole['iqm_ci_low']):.2f}, "
+            f"{float(gae_whole['iqm_ci_high']):.2f}] | 1.00 [1.00, 1.00] | 0.5208 +- 0.0000 | -0.0250 +- 0.0000 | 204 |") in text
 
 
 def test_grid_rows_hold_only_the_panels_each_environment_has(tmp_path):
