@@ -223,17 +223,17 @@ def test_envs_selects_a_subset_of_the_preset():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("runs,table", [("runs", "results.csv"), ("speedup_check", "speedup_check/results.csv"),
-                                        ("2M", "2M/results.csv")])
-def test_committed_results_regenerate_from_the_committed_logs(tmp_path, runs, table):
-    """Each committed results.csv is what scripts/plot.py makes of the committed event files (RESULTS.md's
+@pytest.mark.parametrize("runs,tables", [("runs", "."), ("speedup_check", "speedup_check"), ("2M", "2M")])
+def test_committed_results_regenerate_from_the_committed_logs(tmp_path, runs, tables):
+    """Each committed table is what scripts/plot.py makes of the committed event files (RESULTS.md's
     and BENCHMARKS.md's commands)."""
     docs = os.path.join(ROOT, "docs", "results")
     result = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "plot.py"), os.path.join(docs, runs),
                              "--out", str(tmp_path)], capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
-    with open(os.path.join(docs, table)) as committed, open(tmp_path / "results.csv") as regenerated:
-        assert list(csv.DictReader(regenerated)) == list(csv.DictReader(committed))
+    for name in ("results.csv", "comparison.csv", "seeds.csv"):
+        with open(os.path.join(docs, tables, name)) as committed, open(tmp_path / name) as regenerated:
+            assert list(csv.DictReader(regenerated)) == list(csv.DictReader(committed)), name
 
 
 def test_paper_budget_stages_run_in_order_and_unknown_stages_are_refused(tmp_path):
