@@ -21,6 +21,7 @@ import argparse
 import csv
 import os
 import sys
+import warnings
 from collections import defaultdict
 
 import matplotlib
@@ -117,7 +118,9 @@ def draw(ax, by_method, tag, label, bins):
         if not curves:
             continue
         curves = np.array(curves)
-        mean, std = np.nanmean(curves, 0), np.nanstd(curves, 0)
+        with warnings.catch_warnings():  # bins past the end of every run of this method stay NaN
+            warnings.simplefilter("ignore", RuntimeWarning)
+            mean, std = np.nanmean(curves, 0), np.nanstd(curves, 0)
         ax.plot(centres, mean, color=COLOURS[method], label=f"{method.upper()}-PPO ({len(curves)})")
         ax.fill_between(centres, mean - std, mean + std, color=COLOURS[method], alpha=0.2)
     ax.set_xlabel("environment steps")
