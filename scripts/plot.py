@@ -145,8 +145,15 @@ def final_returns(by_method, tag, fraction):
     return out
 
 
+def interval_estimates(scores, func, reps):
+    """rliable's point estimates and 95% CIs, with numpy's global RNG (which its bootstrap draws from,
+    whatever random_state it is given) seeded first: the same table every time, and each environment's
+    intervals independent of the other environments in the folder."""
+    np.random.seed(0)
+    return rly.get_interval_estimates(scores, func, reps=reps)
+
+
 def results_rows(runs, fraction, reps):
-    np.random.seed(0)  # rliable's bootstrap draws from numpy's global RNG: the same table every time
     rows = []
     for env, key in [(env, key) for env in sorted(runs) for key in ("train_return", "test_return")]:
         finals = final_returns(runs[env], METRICS[key][0], fraction)
@@ -154,7 +161,7 @@ def results_rows(runs, fraction, reps):
             continue
         # rliable takes {method: [runs, tasks]}; each method is bootstrapped over its own seeds.
         scores = {m: np.array(v, dtype=float)[:, None] for m, v in finals.items()}
-        iqm, ci = rly.get_interval_estimates(scores, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=reps)
+        iqm, ci = interval_estimates(scores, lambda x: np.array([metrics.aggregate_iqm(x)]), reps)
         for method, values in finals.items():
             row = {"env": env, "return": key.split("_")[0], "method": method, "seeds": len(values),
                    "mean": np.mean(values),
@@ -182,7 +189,6 @@ def comparison(runs, fraction, reps):
     each method's IQM with its 95% stratified-bootstrap CI, and P(BAE > method) with its CI (rliable).
     The aggregate min-max normalises each environment by all its runs and keeps the seeds that every
     environment has for that method. Returns (seed rows, comparison rows)."""
-    np.random.seed(1)
     tag = METRICS["train_return"][0]
     seed_rows, rows, scores = [], [], {}
     for env in sorted(runs):
@@ -213,9 +219,9 @@ def comparison(runs, fraction, reps):
                                                for env, values in tasks.items()] for i in range(n)])
             groups.append(("all (min-max normalised)", aggregate))
         for env, matrices in groups:
-            iqm, iqm_ci = rly.get_interval_estimates(matrices, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=reps)
+            iqm, iqm_ci = interval_estimates(matrices, lambda x: np.array([metrics.aggregate_iqm(x)]), reps)
             pairs = {m: (matrices["bae"], matrices[m]) for m in matrices if m != "bae" and "bae" in matrices}
-            p_bae, p_ci = rly.get_interval_estimates(pairs, metrics.probability_of_improvement, reps=reps) if pairs else ({}, {})
+            p_bae, p_ci = interval_estimates(pairs, metrics.probability_of_improvement, reps) if pairs else ({}, {})
             for method in matrices:
                 rows.append({"env": env, "score": score, "method": method, "seeds": len(matrices[method]),
                              "iqm": float(iqm[method][0]), "iqm_ci_low": float(iqm_ci[method][0, 0]),

@@ -2,6 +2,7 @@
 
 import csv
 import os
+import shutil
 import subprocess
 import sys
 
@@ -196,6 +197,23 @@ def test_grid_rows_hold_only_the_panels_each_environment_has(tmp_path):
     assert titles == [["envA: train return", "envA: test return", "envA: policy loss", "envA: value loss"],
                       ["envB: train return", "envB: policy loss", "envB: value loss"]]
     assert all(ax.axison and ax.lines for row in rows for ax in row.axes)
+
+
+def test_an_environments_intervals_do_not_depend_on_the_other_environments(tmp_path):
+    write_synthetic_runs(tmp_path / "runs")
+    tables = {}
+    for name in ("both", "envB only"):
+        if name == "envB only":
+            for run in (tmp_path / "runs").glob("envA__*"):
+                shutil.rmtree(run)
+        out = tmp_path / name
+        result = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "plot.py"), str(tmp_path / "runs"),
+                                 "--out", str(out), "--reps", "300"], capture_output=True, text=True)
+        assert result.returncode == 0, result.stderr
+        tables[name] = {table: [r for r in csv.DictReader(open(out / table)) if r["env"] == "envB"]
+                        for table in ("results.csv", "comparison.csv")}
+    assert tables["both"] == tables["envB only"]
+    assert len({r["iqm_ci_low"] for r in tables["both"]["comparison.csv"]}) > 1  # real, varied intervals
 
 
 def test_run_sps_leaves_out_the_time_between_a_stop_and_a_resume():
