@@ -14,7 +14,11 @@ seed's mean over the last --final-fraction of its episodes): mean +- std across
 seeds, the interquartile mean with a 95% stratified-bootstrap confidence
 interval, the probability that BAE improves on each baseline (rliable), and
 the mean across seeds of each run's SPS (its steps over its running time,
-the time between a stop and a resume left out; run_sps).
+the time between a stop and a resume left out; run_sps). DIR/comparison.md
+(and comparison.csv, seeds.csv) compare on the train return: a summary row
+per environment and method, each seed's final and whole-run mean return,
+mean losses and SPS, and the IQM and P(BAE > method) of both returns with
+95% CIs, per environment and min-max normalised across environments.
 """
 
 import argparse
@@ -69,12 +73,11 @@ def load_runs(runs_dir):
             continue
         scalars = read_scalars(os.path.join(runs_dir, name), wall_time=True)
         env, method, seed = key
-        runs[env][method][seed] = {
-            tag: tuple(np.array(column) for column in zip(*scalars[tag]))[:2]
-            for tag in [t for t, _ in METRICS.values()] + [SPS_TAG] if tag in scalars
-        }
-        if SPS_TAG in scalars:
-            runs[env][method][seed]["run_sps"] = run_sps(*map(np.array, zip(*scalars[SPS_TAG])))
+        series = {tag: np.array(scalars[tag], dtype=float).reshape(-1, 3)  # columns: step, value, wall time
+                  for tag in [t for t, _ in METRICS.values()] + [SPS_TAG] if tag in scalars}
+        runs[env][method][seed] = {tag: (s[:, 0], s[:, 1]) for tag, s in series.items()}
+        if SPS_TAG in series and len(series[SPS_TAG]):
+            runs[env][method][seed]["run_sps"] = run_sps(*series[SPS_TAG].T)
     return runs
 
 
