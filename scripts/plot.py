@@ -190,7 +190,8 @@ def whole_run_means(by_method, tag):
 def comparison(runs, fraction, reps):
     """Per environment and over all of them, for the final return and the whole-run mean return:
     each method's IQM with its 95% stratified-bootstrap CI, and P(BAE > method) with its CI (rliable).
-    The aggregate min-max normalises each environment by all its runs and keeps the seeds that every
+    The aggregate takes the methods that every environment has, min-max normalises each environment by
+    those methods' runs (a method run on some environments only changes nothing) and keeps the seeds that every
     environment has for that method. Returns (seed rows, comparison rows)."""
     tag = METRICS["train_return"][0]
     seed_rows, rows, scores = [], [], {}
@@ -212,9 +213,9 @@ def comparison(runs, fraction, reps):
         tasks = {env: values for (env, kind), values in scores.items() if kind == score}
         groups = [(env, {m: np.array(v, dtype=float)[:, None] for m, v in values.items()}) for env, values in tasks.items()]
         if len(tasks) > 1:
-            low = {env: min(min(v) for v in values.values()) for env, values in tasks.items()}
-            high = {env: max(max(v) for v in values.values()) for env, values in tasks.items()}
             methods = [m for m in METHOD_ORDER if all(m in values for values in tasks.values())]
+            low = {env: min(min(values[m]) for m in methods) for env, values in tasks.items()}
+            high = {env: max(max(values[m]) for m in methods) for env, values in tasks.items()}
             aggregate = {}
             for method in methods:
                 n = min(len(values[method]) for values in tasks.values())
@@ -282,7 +283,8 @@ def write_comparison(seed_rows, rows, out, fraction):
     lines += [f"| {r['env']} | {r['method'].upper()}-PPO | {r['seed']} | {r['final']:.1f} | {r['whole_run_mean']:.1f} | "
               f"{r['value_loss_mean']:.4f} | {r['policy_loss_mean']:.4f} | {r['sps']:.0f} |" for r in seed_rows]
     lines += ["", "IQM with 95% stratified-bootstrap CIs, and P(BAE > method) with its 95% CI (rliable). The "
-              "aggregate normalises each environment to [0, 1] by the lowest and highest score of all its runs.",
+              "aggregate normalises each environment to [0, 1] by the lowest and highest score of the runs it aggregates "
+              "(the methods every environment has).",
               "", "| environment | score | method | seeds | IQM [95% CI] | P(BAE > method) [95% CI] |",
               "|---|---|---|---|---|---|"]
     lines += [f"| {r['env']} | {r['score']} | {r['method'].upper()}-PPO | {r['seeds']} | {iqm_text(r)} | {p_bae_text(r)} |"

@@ -216,6 +216,21 @@ def test_an_environments_intervals_do_not_depend_on_the_other_environments(tmp_p
     assert len({r["iqm_ci_low"] for r in tables["both"]["comparison.csv"]}) > 1  # real, varied intervals
 
 
+def test_a_method_missing_from_one_environment_changes_nothing_in_the_aggregate(tmp_path):
+    write_synthetic_runs(tmp_path / "runs")
+    for run in (tmp_path / "runs").glob("envA__drac__*"):
+        shutil.rmtree(run)
+    result = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "plot.py"), str(tmp_path / "runs"),
+                             "--out", str(tmp_path / "out"), "--reps", "300"], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    rows = {(r["env"], r["score"], r["method"]): r for r in csv.DictReader(open(tmp_path / "out" / "comparison.csv"))}
+    assert ("all (min-max normalised)", "final", "drac") not in rows
+    # Both environments are normalised by the GAE, BAE and RAD runs alone (5 to 60), not by envB's DrAC (1 and 3).
+    normalised = (np.array(FINALS["bae"] * 2) - 5.0) / 55.0
+    bae = rows["all (min-max normalised)", "final", "bae"]
+    assert float(bae["iqm"]) == pytest.approx(np.mean(np.sort(normalised)[1:-1]))
+
+
 def test_run_sps_leaves_out_the_time_between_a_stop_and_a_resume():
     from plot import run_sps
 
