@@ -494,6 +494,8 @@ class MinitaurBulletEnv(gym.Env):
 
     def close(self):
         self._env.close()
+        # Disconnect now: left to interpreter exit, pybullet's BulletClient.__del__ fails on a torn-down `os`.
+        self._env._pybullet_client.__del__()
 
 
 def register_envs():

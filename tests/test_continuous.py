@@ -336,6 +336,27 @@ def test_bad_input_one_error_line_exit_2_before_any_env(flags, message, monkeypa
     assert len(err) == 1 and message in err[0], err
 
 
+@pytest.mark.slow
+def test_a_minitaur_run_exits_without_a_traceback(tmp_path):
+    # pybullet's client, left to interpreter exit, printed "Exception ignored in BulletClient.__del__".
+    result = subprocess.run(
+        [
+            sys.executable,
+            "ppo_continuous_bae.py",
+            *TINY,
+            "--env-id",
+            "MinitaurBulletEnv-v0",
+            "--run-dir",
+            str(tmp_path),
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+    )
+    assert result.returncode == 0, result.stderr
+    assert "Traceback" not in result.stderr and "Exception ignored" not in result.stderr, result.stderr
+
+
 def test_cli_error_from_a_fresh_process():
     result = subprocess.run(
         [sys.executable, "ppo_continuous_bae.py", "--num-steps", "0"], cwd=ROOT, capture_output=True, text=True
