@@ -7,11 +7,12 @@ mean value and policy loss) and writes RESULTS_DIR/claims.md and claims.csv: one
 with P(X > Y) and IQM(X) - IQM(Y) as a share of |IQM(Y)|, each with its 95% stratified-bootstrap CI (plot.py's
 estimators), and a verdict:
 
-- "X beats Y": reproduced if P's interval lies above 0.5; not reproduced if it lies below 0.5 or the difference's
-  interval rules out a gain of --margin % or more; undecided otherwise.
+- "X beats Y": reproduced if a gain is shown (P's interval lies above 0.5, or the difference's above 0); not
+  reproduced if P's interval lies below 0.5 or the difference's rules out a gain of --margin % or more;
+  undecided otherwise.
 - "X is below Y" (a worse return, or a lower loss): the same with the signs turned.
-- "X does not beat Y": reproduced if a gain of --margin % or more is ruled out; not reproduced if P's interval
-  lies above 0.5; undecided otherwise.
+- "X does not beat Y": not reproduced if a gain is shown; reproduced if a gain of --margin % or more is ruled
+  out; undecided otherwise.
 - "X matches Y": reproduced if the difference's interval lies inside +-margin %; not reproduced if P's interval
   is clear of 0.5; undecided otherwise.
 
@@ -51,12 +52,13 @@ def verdict(relation, p_low, p_high, d_low, d_high, margin):
     """The verdict on "X <relation> Y" from P(X > Y)'s and the percentage difference's 95% intervals."""
     if relation == "below":  # X below Y is Y beating X: turn the signs
         return verdict("beats", 1 - p_high, 1 - p_low, -d_high, -d_low, margin)
+    gain_shown = p_low > 0.5 or d_low > 0
     if relation == "beats":
-        if p_low > 0.5:
+        if gain_shown:
             return "reproduced"
         return "not reproduced" if p_high < 0.5 or d_high < margin else "undecided"
     if relation == "does not beat":
-        if p_low > 0.5:
+        if gain_shown:
             return "not reproduced"
         return "reproduced" if d_high < margin else "undecided"
     if relation == "matches":

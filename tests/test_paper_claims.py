@@ -20,12 +20,15 @@ COLUMNS = ["env", "method", "seed", "final", "whole_run_mean", "value_loss_mean"
         ("beats", (0.0, 0.4), (-30.0, -2.0), "not reproduced"),  # the reverse holds
         ("beats", (0.3, 0.9), (-5.0, +8.0), "not reproduced"),  # a gain of 10% or more is ruled out
         ("beats", (0.3, 0.9), (-5.0, +12.0), "undecided"),
+        ("beats", (0.5, 1.0), (+0.3, +8.0), "reproduced"),  # a gain below the margin, but shown
         ("below", (0.0, 0.4), (-30.0, -2.0), "reproduced"),
         ("below", (0.6, 1.0), (+2.0, +30.0), "not reproduced"),
         ("below", (0.3, 0.9), (-8.0, +5.0), "not reproduced"),  # a drop of 10% or more is ruled out
         ("below", (0.3, 0.9), (-12.0, +5.0), "undecided"),
+        ("below", (0.0, 0.5), (-8.0, -0.3), "reproduced"),
         ("does not beat", (0.2, 0.8), (-15.0, +9.0), "reproduced"),
         ("does not beat", (0.6, 1.0), (+1.0, +5.0), "not reproduced"),
+        ("does not beat", (0.4, 1.0), (+1.0, +5.0), "not reproduced"),  # a small gain, shown by the difference
         ("does not beat", (0.2, 0.8), (-15.0, +11.0), "undecided"),
         ("matches", (0.2, 0.8), (-9.0, +9.0), "reproduced"),
         ("matches", (0.55, 1.0), (+1.0, +9.0), "reproduced"),  # within the margin, though P is clear of 0.5
