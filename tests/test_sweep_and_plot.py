@@ -585,3 +585,13 @@ def test_collect_runs_copies_the_event_files_and_logs_of_finished_runs_only(tmp_
     assert (dest / "env__gae__1" / "train.log").read_text() == "stdout of env__gae__1"
     refused = subprocess.run(["bash", script, str(tmp_path / "nowhere"), str(dest)], capture_output=True, text=True)
     assert refused.returncode == 2 and "no sweep logs" in refused.stderr
+
+
+def test_results_md_quotes_the_committed_per_task_table():
+    """docs/RESULTS.md's per-task table at 2M steps is comparison.md's first table, row for row."""
+    with open(os.path.join(ROOT, "docs", "results", "2M", "comparison.md")) as f:
+        lines = f.read().splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith("|"))
+    end = next(i for i in range(start, len(lines)) if not lines[i].startswith("|"))
+    with open(os.path.join(ROOT, "docs", "RESULTS.md")) as f:
+        assert "\n".join(lines[start:end]) in f.read()
