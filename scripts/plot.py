@@ -213,7 +213,9 @@ def bootstrap(statistic, samples, reps, size=0.95):
     """(point estimate, CI low, CI high) of statistic(*samples), each sample a [runs, tasks] array: rliable's
     stratified bootstrap (every sample resampled on its own, runs with replacement within each task) with
     percentile intervals, all resamples drawn at once. Seeded per call, so an interval does not depend on what
-    else is computed."""
+    else is computed. A sample of one run has no spread to resample: its interval is blank."""
+    if min(len(s) for s in samples) < 2:
+        return float(statistic(*samples)), "", ""
     rng = np.random.default_rng(0)
     resampled = [s[rng.integers(len(s), size=(reps, *s.shape)), np.arange(s.shape[1])] for s in samples]
     low, high = np.percentile(statistic(*resampled), [50 * (1 - size), 50 * (1 + size)])
@@ -223,17 +225,20 @@ def bootstrap(statistic, samples, reps, size=0.95):
 def method_statistics(scores, reps):
     """{method: statistics} of scores {method: [runs, tasks]}: seeds, mean and std across runs (one task),
     IQM, IQM(method) - IQM(GAE) and P(method > reference) for each of REFERENCES, with 95% stratified-bootstrap
-    CIs. The one pipeline every table reads; a blank where the method is the reference or it has no runs."""
+    CIs. The one pipeline every table reads; a blank where the method is the reference or it has no runs, and
+    for the std and every interval of a sample of one seed."""
     out = {}
     for method, s in scores.items():
-        row = {"seeds": len(s), "mean": float(s.mean()), "std": float(s.std(ddof=1)) if len(s) > 1 else 0.0}
+        row = {"seeds": len(s), "mean": float(s.mean()), "std": float(s.std(ddof=1)) if len(s) > 1 else ""}
         row["iqm"], row["iqm_ci_low"], row["iqm_ci_high"] = bootstrap(iqm, [s], reps)
         keys = ["iqm_minus_gae", "iqm_minus_gae_ci_low", "iqm_minus_gae_ci_high", "iqm_minus_gae_ci_width_pct"]
         values = ("",) * 4
         if method != "gae" and "gae" in scores:
             difference = bootstrap(lambda x, y: iqm(x) - iqm(y), [s, scores["gae"]], reps)
             # The smallest gain these seeds can resolve: the interval's width as a share of GAE's IQM.
-            values = (*difference, float(100 * (difference[2] - difference[1]) / abs(iqm(scores["gae"]))))
+            _, low, high = difference
+            width = "" if low == "" else float(100 * (high - low) / abs(iqm(scores["gae"])))
+            values = (*difference, width)
         row.update(zip(keys, values))
         for ref in REFERENCES:
             keys = [f"p_over_{ref}", f"p_over_{ref}_ci_low", f"p_over_{ref}_ci_high"]
@@ -340,15 +345,21 @@ def comparison_rows(seeds, reps):
     return rows
 
 
+def estimate_text(r, key, spec):
+    """r[key] with its 95% CI, formatted by spec; "no CI" where a sample had one run; blank without an estimate."""
+    if r[key] == "":
+        return ""
+    if r[key + "_ci_low"] == "":
+        return f"{r[key]:{spec}} (no CI: 1 seed)"
+    return f"{r[key]:{spec}} [{r[key + '_ci_low']:{spec}}, {r[key + '_ci_high']:{spec}}]"
+
+
 def iqm_text(r, decimals=2):
-    return f"{r['iqm']:.{decimals}f} [{r['iqm_ci_low']:.{decimals}f}, {r['iqm_ci_high']:.{decimals}f}]"
+    return estimate_text(r, "iqm", f".{decimals}f")
 
 
 def difference_text(r, decimals=2):
-    if r["iqm_minus_gae"] == "":
-        return ""
-    low, high = r["iqm_minus_gae_ci_low"], r["iqm_minus_gae_ci_high"]
-    return f"{r['iqm_minus_gae']:+.{decimals}f} [{low:+.{decimals}f}, {high:+.{decimals}f}]"
+    return estimate_text(r, "iqm_minus_gae", f"+.{decimals}f")
 
 
 def width_text(r):
@@ -356,13 +367,16 @@ def width_text(r):
 
 
 def p_text(r, ref):
-    key = f"p_over_{ref}"
-    return "" if r[key] == "" else f"{r[key]:.2f} [{r[key + '_ci_low']:.2f}, {r[key + '_ci_high']:.2f}]"
+    return estimate_text(r, f"p_over_{ref}", ".2f")
 
 
-def spread_text(values, decimals):
-    std = np.std(values, ddof=1) if len(values) > 1 else 0.0
-    return f"{np.mean(values):.{decimals}f} +- {std:.{decimals}f}"
+def spread_text(mean, std, decimals):
+    """mean +- std over seeds; the mean alone for one seed."""
+    return f"{mean:.{decimals}f}" if std == "" else f"{mean:.{decimals}f} +- {std:.{decimals}f}"
+
+
+def seeds_spread_text(values, decimals):
+    return spread_text(np.mean(values), np.std(values, ddof=1) if len(values) > 1 else "", decimals)
 
 
 def summary_lines(seeds, rows):
@@ -381,10 +395,10 @@ def summary_lines(seeds, rows):
         mine = [r for r in seeds if (r["env"], r["method"]) == (env, method)]
         final, whole = estimates[env, "final", method], estimates[env, "whole-run mean", method]
         lines.append(
-            f"| {env} | {method_label(method)} | {len(mine)} | {spread_text([r['final'] for r in mine], 1)} | "
+            f"| {env} | {method_label(method)} | {len(mine)} | {seeds_spread_text([r['final'] for r in mine], 1)} | "
             f"{iqm_text(final)} | {p_text(final, 'gae')} | {iqm_text(whole)} | {p_text(whole, 'gae')} | "
-            f"{spread_text([r['value_loss_mean'] for r in mine], 4)} | "
-            f"{spread_text([r['policy_loss_mean'] for r in mine], 4)} | "
+            f"{seeds_spread_text([r['value_loss_mean'] for r in mine], 4)} | "
+            f"{seeds_spread_text([r['policy_loss_mean'] for r in mine], 4)} | "
             f"{np.mean([r['sps'] for r in mine]):.0f} |"
         )
     return lines
@@ -461,7 +475,7 @@ def write_tables(rows, out, fraction):
         sps = "" if r["sps"] == "" else f"{r['sps']:.0f}"
         lines.append(
             f"| {r['env']} | {r['return']} | {method_label(r['method'])} | {r['seeds']} | "
-            f"{r['mean']:.1f} +- {r['std']:.1f} | {iqm_text(r, 1)} | {p_text(r, 'gae')} | "
+            f"{spread_text(r['mean'], r['std'], 1)} | {iqm_text(r, 1)} | {p_text(r, 'gae')} | "
             f"{p_text(r, 'bae')} | {sps} |"
         )
     with open(os.path.join(out, "results.md"), "w") as f:

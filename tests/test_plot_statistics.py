@@ -58,6 +58,20 @@ def test_intervals_agree_with_rliables_within_monte_carlo_error():
     assert p_low < p_high and low < iqm < high
 
 
+def test_one_seed_gets_its_estimate_and_no_interval():
+    one, many = np.array([[3.0]]), np.array([[1.0], [2.0], [4.0]])
+    assert plot.bootstrap(plot.iqm, [one], 100) == (3.0, "", "")
+    assert plot.bootstrap(plot.probability_of_improvement, [many, one], 100) == (1 / 3, "", "")
+    stats = plot.method_statistics({"gae": one, "bae": many}, 100)
+    assert stats["gae"]["std"] == "" and stats["bae"]["std"] == pytest.approx(np.std([1, 2, 4], ddof=1))
+    assert stats["bae"]["iqm_minus_gae"] == pytest.approx(7 / 3 - 3)
+    assert stats["bae"]["iqm_minus_gae_ci_width_pct"] == ""
+    assert plot.iqm_text(stats["gae"]) == "3.00 (no CI: 1 seed)"
+    assert plot.p_text(stats["bae"], "gae") == "0.33 (no CI: 1 seed)"
+    low, high = stats["bae"]["iqm_ci_low"], stats["bae"]["iqm_ci_high"]
+    assert plot.iqm_text(stats["bae"]) == f"2.33 [{low:.2f}, {high:.2f}]" and low < high
+
+
 def accumulator_scalars(run_path):
     logging.getLogger("tensorboard").setLevel(logging.ERROR)
     accumulator = EventAccumulator(str(run_path), size_guidance={"scalars": 0})
