@@ -16,7 +16,8 @@ estimators), and a verdict:
 - "X matches Y": reproduced if the difference's interval lies inside +-margin %; not reproduced if P's interval
   is clear of 0.5; undecided otherwise.
 
-A claim on a task or method with fewer than 2 seeds is marked "not run".
+A claim with no seeds of X or of Y on its task is marked "not run"; one with a single seed of either (no
+interval to read), "too few seeds".
 """
 
 import argparse
@@ -33,6 +34,7 @@ CHEETAH, MINITAUR = "HalfCheetahBulletEnv-v0", "MinitaurBulletEnv-v0"
 QUADRUPED, CARTPOLE = "dm_control-quadruped-run-v0", "dm_control-cartpole-three_poles-v0"
 RETURNS = {"final return": "final", "whole-run mean return": "whole_run_mean"}
 LOSSES = {"value loss": "value_loss_mean", "policy loss": "policy_loss_mean"}
+VERDICTS = ("reproduced", "not reproduced", "undecided", "too few seeds", "not run")
 
 # (the paper's claim, relation, X, Y, tasks, scores), from its sections on DeepMind Control and PyBullet and its
 # abstract ("our method reduces the policy and the value loss better than GAE"). bae-authors is BAE in the
@@ -88,7 +90,7 @@ def claim_rows(seeds, margin, reps):
                 xs, ys = (np.array(seeds.get((task, m), {}).get(column, []))[:, None] for m in (x, y))
                 row.update(x_seeds=len(xs), y_seeds=len(ys))
                 if min(len(xs), len(ys)) < 2:
-                    rows.append({**row, "verdict": "not run"})
+                    rows.append({**row, "verdict": "too few seeds" if min(len(xs), len(ys)) else "not run"})
                     continue
                 p = bootstrap(probability_of_improvement, [xs, ys], reps)
                 scale = 100 / abs(iqm(ys))
@@ -143,7 +145,7 @@ def main():
         p.exit(2, f"paper_claims.py: error: --margin must be positive, got {args.margin:g}\n")
     rows = claim_rows(read_seeds(path), args.margin, args.reps)
     write_claims(rows, args.results_dir, args.margin)
-    counts = {v: sum(r["verdict"] == v for r in rows) for v in ("reproduced", "not reproduced", "undecided", "not run")}
+    counts = {v: sum(r["verdict"] == v for r in rows) for v in VERDICTS}
     print(f"wrote claims.md and claims.csv to {args.results_dir}: " + ", ".join(f"{n} {v}" for v, n in counts.items()))
 
 

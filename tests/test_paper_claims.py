@@ -89,7 +89,7 @@ def test_claims_table_on_known_seeds(tmp_path):
     assert float(rad["difference_pct_ci_low"]) > -10 and rad["verdict"] == "not reproduced"
     assert rows["BAE is best", "bae", "gae", cheetah, "final return"]["verdict"] == "undecided"
     drac = rows["BAE is best", "bae", "drac", cheetah, "final return"]
-    assert (drac["x_seeds"], drac["y_seeds"], drac["verdict"], drac["p"]) == ("3", "1", "not run", "")
+    assert (drac["x_seeds"], drac["y_seeds"], drac["verdict"], drac["p"]) == ("3", "1", "too few seeds", "")
     # Losses: BAE's are higher (final / 1000), and its policy losses lower (-final / 1000).
     assert rows["BAE's losses are lower", "bae", "gae", cartpole, "value loss"]["verdict"] == "not reproduced"
     assert rows["BAE's losses are lower", "bae", "gae", cartpole, "policy loss"]["verdict"] == "reproduced"
