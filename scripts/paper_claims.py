@@ -89,8 +89,9 @@ def claim_rows(seeds, margin, reps):
                 row = {"claim": claim, "x": x, "relation": relation, "y": y, "task": task, "score": score}
                 xs, ys = (np.array(seeds.get((task, m), {}).get(column, []))[:, None] for m in (x, y))
                 row.update(x_seeds=len(xs), y_seeds=len(ys))
-                if min(len(xs), len(ys)) < 2:
-                    rows.append({**row, "verdict": "too few seeds" if min(len(xs), len(ys)) else "not run"})
+                fewest = min(len(xs), len(ys))
+                if fewest < 2:
+                    rows.append({**row, "verdict": "too few seeds" if fewest else "not run"})
                     continue
                 p = bootstrap(probability_of_improvement, [xs, ys], reps)
                 scale = 100 / abs(iqm(ys))

@@ -222,6 +222,11 @@ def bootstrap(statistic, samples, reps, size=0.95):
     return float(statistic(*samples)), float(low), float(high)
 
 
+def std_over_seeds(values):
+    """The sample std of the seeds' values; blank for one seed."""
+    return float(np.std(values, ddof=1)) if len(values) > 1 else ""
+
+
 def method_statistics(scores, reps):
     """{method: statistics} of scores {method: [runs, tasks]}: seeds, mean and std across runs (one task),
     IQM, IQM(method) - IQM(GAE) and P(method > reference) for each of REFERENCES, with 95% stratified-bootstrap
@@ -229,7 +234,7 @@ def method_statistics(scores, reps):
     for the std and every interval of a sample of one seed."""
     out = {}
     for method, s in scores.items():
-        row = {"seeds": len(s), "mean": float(s.mean()), "std": float(s.std(ddof=1)) if len(s) > 1 else ""}
+        row = {"seeds": len(s), "mean": float(s.mean()), "std": std_over_seeds(s)}
         row["iqm"], row["iqm_ci_low"], row["iqm_ci_high"] = bootstrap(iqm, [s], reps)
         keys = ["iqm_minus_gae", "iqm_minus_gae_ci_low", "iqm_minus_gae_ci_high", "iqm_minus_gae_ci_width_pct"]
         values = ("",) * 4
@@ -376,7 +381,7 @@ def spread_text(mean, std, decimals):
 
 
 def seeds_spread_text(values, decimals):
-    return spread_text(np.mean(values), np.std(values, ddof=1) if len(values) > 1 else "", decimals)
+    return spread_text(np.mean(values), std_over_seeds(values), decimals)
 
 
 def summary_lines(seeds, rows):
