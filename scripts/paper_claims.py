@@ -1,6 +1,6 @@
 """The paper's claims on its continuous tasks, each checked against a sweep's runs.
 
-    python scripts/paper_claims.py RESULTS_DIR [--margin 10] [--reps 2000]
+    python scripts/paper_claims.py RESULTS_DIR [--margin 10] [--min-seeds 4] [--reps 2000]
 
 Reads RESULTS_DIR/seeds.csv (written by scripts/plot.py: each seed's final and whole-run mean train return and
 mean value and policy loss) and writes RESULTS_DIR/claims.md and claims.csv: one row per claim, task and score,
@@ -16,8 +16,10 @@ estimators), and a verdict:
 - "X matches Y": reproduced if the difference's interval lies inside +-margin %; not reproduced if P's interval
   is clear of 0.5; undecided otherwise.
 
-A claim with no seeds of X or of Y on its task is marked "not run"; one with a single seed of either (no
-interval to read), "too few seeds".
+A claim with no seeds of X or of Y on its task is marked "not run"; one with fewer than --min-seeds seeds of
+either, "too few seeds": below 4 against 4 even a complete separation (every seed of X above every seed of Y,
+which the bootstrap reads as P = 1.00 [1.00, 1.00]) has a two-sided permutation p of 0.1 or more (3 against 3:
+2 / C(6, 3)), so the intervals would claim a certainty the seeds cannot give.
 """
 
 import argparse
@@ -81,7 +83,7 @@ def read_seeds(path):
     return table
 
 
-def claim_rows(seeds, margin, reps):
+def claim_rows(seeds, margin, min_seeds, reps):
     rows = []
     for claim, relation, x, y, tasks, scores in CLAIMS:
         for task in tasks:
@@ -90,7 +92,7 @@ def claim_rows(seeds, margin, reps):
                 xs, ys = (np.array(seeds.get((task, m), {}).get(column, []))[:, None] for m in (x, y))
                 row.update(x_seeds=len(xs), y_seeds=len(ys))
                 fewest = min(len(xs), len(ys))
-                if fewest < 2:
+                if fewest < min_seeds:
                     rows.append({**row, "verdict": "too few seeds" if fewest else "not run"})
                     continue
                 p = bootstrap(probability_of_improvement, [xs, ys], reps)
@@ -102,7 +104,7 @@ def claim_rows(seeds, margin, reps):
     return rows
 
 
-def write_claims(rows, out, margin):
+def write_claims(rows, out, margin, min_seeds):
     write_csv(
         os.path.join(out, "claims.csv"),
         rows,
@@ -111,8 +113,9 @@ def write_claims(rows, out, margin):
         + ["verdict"],
     )
     lines = [
-        f"The paper's claims, checked (scripts/paper_claims.py, margin {margin:g}%): P(X > Y) and IQM(X) - IQM(Y) "
-        "as a % of |IQM(Y)|, each with its 95% stratified-bootstrap CI; for a loss, lower is better.",
+        f"The paper's claims, checked (scripts/paper_claims.py, margin {margin:g}%, a verdict from {min_seeds} seeds "
+        "each): P(X > Y) and IQM(X) - IQM(Y) as a % of |IQM(Y)|, each with its 95% stratified-bootstrap CI; for a "
+        "loss, lower is better.",
         "",
         "| claim | X | relation | Y | task | score | seeds X / Y | P(X > Y) [95% CI] | IQM(X) - IQM(Y) [95% CI] "
         "| verdict |",
@@ -137,6 +140,9 @@ def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("results_dir", help="folder with scripts/plot.py's seeds.csv; claims.md and claims.csv go there")
     p.add_argument("--margin", type=float, default=10.0, help="the smallest difference that counts, in %% of Y's IQM")
+    p.add_argument(
+        "--min-seeds", type=int, default=4, help="the fewest seeds of X and of Y that get a verdict (at least 2)"
+    )
     p.add_argument("--reps", type=int, default=2000, help="bootstrap resamples for the confidence intervals")
     args = p.parse_args()
     path = os.path.join(args.results_dir, "seeds.csv")
@@ -144,8 +150,10 @@ def main():
         p.exit(2, f"paper_claims.py: error: no {path}: run scripts/plot.py on the runs first\n")
     if args.margin <= 0:
         p.exit(2, f"paper_claims.py: error: --margin must be positive, got {args.margin:g}\n")
-    rows = claim_rows(read_seeds(path), args.margin, args.reps)
-    write_claims(rows, args.results_dir, args.margin)
+    if args.min_seeds < 2:
+        p.exit(2, f"paper_claims.py: error: --min-seeds must be at least 2, got {args.min_seeds}\n")
+    rows = claim_rows(read_seeds(path), args.margin, args.min_seeds, args.reps)
+    write_claims(rows, args.results_dir, args.margin, args.min_seeds)
     counts = {v: sum(r["verdict"] == v for r in rows) for v in VERDICTS}
     print(f"wrote claims.md and claims.csv to {args.results_dir}: " + ", ".join(f"{n} {v}" for v, n in counts.items()))
 

@@ -71,16 +71,24 @@ def test_claims_table_on_known_seeds(tmp_path):
             (cartpole, "gae"): [100.0, 101.0, 102.0, 103.0],
             (cartpole, "bae"): [150.0, 151.0, 152.0, 153.0],  # every seed above every GAE seed
             (cartpole, "rad"): [100.5, 101.5, 102.5, 103.5],  # interleaved with GAE, within 1%
-            (cheetah, "gae"): [1000.0, 2000.0, 3000.0],
-            (cheetah, "bae"): [1100.0, 2100.0, 3100.0],  # +100 on a wide spread: undecided
+            (cartpole, "drac"): [50.0, 51.0, 52.0],  # three seeds, far below GAE's
+            (cheetah, "gae"): [1000.0, 2000.0, 3000.0, 4000.0],
+            (cheetah, "bae"): [1100.0, 2100.0, 3100.0, 4100.0],  # +100 on a wide spread: undecided
             (cheetah, "drac"): [3000.0],  # one seed only
         },
     )
-    result = subprocess.run([sys.executable, CLAIMS, str(tmp_path), "--reps", "500"], capture_output=True, text=True)
-    assert result.returncode == 0, result.stderr
-    rows = {
-        (r["claim"], r["x"], r["y"], r["task"], r["score"]): r for r in csv.DictReader(open(tmp_path / "claims.csv"))
-    }
+
+    def claims(*flags):
+        result = subprocess.run(
+            [sys.executable, CLAIMS, str(tmp_path), "--reps", "500", *flags], capture_output=True, text=True
+        )
+        assert result.returncode == 0, result.stderr
+        return {
+            (r["claim"], r["x"], r["y"], r["task"], r["score"]): r
+            for r in csv.DictReader(open(tmp_path / "claims.csv"))
+        }
+
+    rows = claims()
     best = rows["BAE is best", "bae", "gae", cartpole, "final return"]
     assert float(best["p"]) == float(best["p_ci_low"]) == 1.0 and best["verdict"] == "reproduced"
     assert float(best["difference_pct"]) == pytest.approx(100 * 50.0 / 101.5)  # IQMs 151.5 and 101.5
@@ -89,14 +97,20 @@ def test_claims_table_on_known_seeds(tmp_path):
     assert float(rad["difference_pct_ci_low"]) > -10 and rad["verdict"] == "not reproduced"
     assert rows["BAE is best", "bae", "gae", cheetah, "final return"]["verdict"] == "undecided"
     drac = rows["BAE is best", "bae", "drac", cheetah, "final return"]
-    assert (drac["x_seeds"], drac["y_seeds"], drac["verdict"], drac["p"]) == ("3", "1", "too few seeds", "")
+    assert (drac["x_seeds"], drac["y_seeds"], drac["verdict"], drac["p"]) == ("4", "1", "too few seeds", "")
+    # Three seeds against four: every DrAC seed below every GAE seed, which is no verdict below --min-seeds.
+    fails = ("DrAC fails to improve GAE", "drac", "gae", cartpole, "final return")
+    assert (rows[fails]["x_seeds"], rows[fails]["verdict"], rows[fails]["p"]) == ("3", "too few seeds", "")
+    assert claims("--min-seeds", "3")[fails]["verdict"] == "reproduced"
     # Losses: BAE's are higher (final / 1000), and its policy losses lower (-final / 1000).
     assert rows["BAE's losses are lower", "bae", "gae", cartpole, "value loss"]["verdict"] == "not reproduced"
     assert rows["BAE's losses are lower", "bae", "gae", cartpole, "policy loss"]["verdict"] == "reproduced"
     assert rows["BAE keeps GAE's performance", "bae", "gae", "MinitaurBulletEnv-v0", "final return"]["verdict"] == (
         "not run"
     )
+    claims()
     table = (tmp_path / "claims.md").read_text()
+    assert "margin 10%, a verdict from 4 seeds each" in table
     row = f"| BAE is best | BAE-PPO | beats | GAE-PPO | {cartpole} | final return | 4 / 4 | 1.00 [1.00, 1.00] |"
     assert row in table
 
@@ -107,8 +121,11 @@ def test_claims_refuse_bad_input_in_one_line_and_explain_their_flags(tmp_path):
     (tmp_path / "seeds.csv").write_text(",".join(COLUMNS) + "\n")
     result = subprocess.run([sys.executable, CLAIMS, str(tmp_path), "--margin", "0"], capture_output=True, text=True)
     assert result.returncode == 2 and result.stderr == "paper_claims.py: error: --margin must be positive, got 0\n"
+    result = subprocess.run([sys.executable, CLAIMS, str(tmp_path), "--min-seeds", "1"], capture_output=True, text=True)
+    assert result.returncode == 2 and result.stderr == "paper_claims.py: error: --min-seeds must be at least 2, got 1\n"
     result = subprocess.run([sys.executable, CLAIMS, "--help"], capture_output=True, text=True)
     assert result.returncode == 0 and "--margin MARGIN" in result.stdout and "% of Y's IQM" in result.stdout
+    assert "--min-seeds MIN_SEEDS" in result.stdout
 
 
 @pytest.mark.slow
