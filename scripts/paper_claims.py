@@ -17,9 +17,10 @@ estimators), and a verdict:
   is clear of 0.5; undecided otherwise.
 
 A claim with no seeds of X or of Y on its task is marked "not run"; one with fewer than --min-seeds seeds of
-either, "too few seeds": below 4 against 4 even a complete separation (every seed of X above every seed of Y,
-which the bootstrap reads as P = 1.00 [1.00, 1.00]) has a two-sided permutation p of 0.1 or more (3 against 3:
-2 / C(6, 3)), so the intervals would claim a certainty the seeds cannot give.
+either, "too few seeds": at 3 seeds against 3 even a complete separation (every seed of X above every seed of
+Y, which the bootstrap reads as P = 1.00 [1.00, 1.00]) has a two-sided permutation p of 2 / C(6, 3) = 0.1, at 4
+against 4 of 0.03, so the default asks for 4 of each; fewer, and the intervals would claim a certainty the seeds
+cannot give.
 """
 
 import argparse
