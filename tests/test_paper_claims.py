@@ -101,18 +101,17 @@ def test_claims_table_on_known_seeds(tmp_path):
     # Three seeds against four: every DrAC seed below every GAE seed, which is no verdict below --min-seeds.
     fails = ("DrAC fails to improve GAE", "drac", "gae", cartpole, "final return")
     assert (rows[fails]["x_seeds"], rows[fails]["verdict"], rows[fails]["p"]) == ("3", "too few seeds", "")
-    assert claims("--min-seeds", "3")[fails]["verdict"] == "reproduced"
     # Losses: BAE's are higher (final / 1000), and its policy losses lower (-final / 1000).
     assert rows["BAE's losses are lower", "bae", "gae", cartpole, "value loss"]["verdict"] == "not reproduced"
     assert rows["BAE's losses are lower", "bae", "gae", cartpole, "policy loss"]["verdict"] == "reproduced"
     assert rows["BAE keeps GAE's performance", "bae", "gae", "MinitaurBulletEnv-v0", "final return"]["verdict"] == (
         "not run"
     )
-    claims()
     table = (tmp_path / "claims.md").read_text()
     assert "margin 10%, a verdict from 4 seeds each" in table
     row = f"| BAE is best | BAE-PPO | beats | GAE-PPO | {cartpole} | final return | 4 / 4 | 1.00 [1.00, 1.00] |"
     assert row in table
+    assert claims("--min-seeds", "3")[fails]["verdict"] == "reproduced"
 
 
 def test_claims_refuse_bad_input_in_one_line_and_explain_their_flags(tmp_path):
