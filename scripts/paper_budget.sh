@@ -11,14 +11,15 @@
 #   5  Cartpole Three Poles, gae and bae seeds 6-10, bae-authors seeds 1-5
 #   6  rad and drac: Cartpole Three Poles drac seed 4, rad and drac seed 5; HalfCheetah seeds 1-5
 #   7  Minitaur, gae and bae, seeds 1-5
-# bae-authors is --method bae --bae-value-target original --aug-low 0.6 --aug-high 1.2. Blocks 2-7
+#   8  Quadruped Run, rad and drac, seeds 1-5
+# bae-authors is --method bae --bae-value-target original --aug-low 0.6 --aug-high 1.2. Blocks 2-8
 # run 2M steps with the training scripts of --code DIR (default this checkout): keep one frozen
 # commit for the whole comparison (each run logs it) and RUN_DIR outside the checkout. Started
 # again with the same RUN_DIR it skips finished runs and resumes the others from their checkpoints.
 # Continuous runs save their final model (--save-model). --dry-run prints the commands.
 set -euo pipefail
 
-usage() { sed -n '2,18p' "$0" | sed 's/^# \{0,1\}//'; }
+usage() { sed -n '2,19p' "$0" | sed 's/^# \{0,1\}//'; }
 die() { echo "paper_budget.sh: error: $*" >&2; exit 2; }
 dry_run=(); code=$(cd "$(dirname "$0")/.." && pwd)
 while [ $# -gt 0 ]; do
@@ -31,9 +32,9 @@ while [ $# -gt 0 ]; do
 done
 [ $# -ge 1 ] || { usage >&2; exit 2; }
 run_dir=$1; shift
-blocks=("$@"); [ ${#blocks[@]} -gt 0 ] || blocks=(1 2 3 4 5 6 7)
+blocks=("$@"); [ ${#blocks[@]} -gt 0 ] || blocks=(1 2 3 4 5 6 7 8)
 for block in "${blocks[@]}"; do  # all checked before any runs
-  case "$block" in [1-7]) ;; *) die "unknown block '$block' (choose from 1 2 3 4 5 6 7)" ;; esac
+  case "$block" in [1-8]) ;; *) die "unknown block '$block' (choose from 1 2 3 4 5 6 7 8)" ;; esac
 done
 sweep="$(cd "$(dirname "$0")" && pwd)/sweep.sh"
 common=(--jobs 1 --cpus 1 --run-dir "$run_dir" "${dry_run[@]}")
@@ -58,6 +59,7 @@ lane() {  # every block in order, one run at a time
          "$sweep" "${cartpole[@]}" --methods rad,drac --seeds 5-5 "${frozen[@]}" -- --save-model
          "$sweep" "${cheetah[@]}" --methods rad,drac --seeds 1-5 "${frozen[@]}" -- --save-model ;;
       7) "$sweep" paper-pybullet --envs MinitaurBulletEnv-v0 --methods gae,bae --seeds 1-5 "${frozen[@]}" -- --save-model ;;
+      8) "$sweep" "${quadruped[@]}" --methods rad,drac --seeds 1-5 "${frozen[@]}" -- --save-model ;;
     esac
   done
 }

@@ -420,19 +420,24 @@ def test_paper_budget_blocks_run_in_order_on_the_frozen_code_and_unknown_blocks_
     frozen.mkdir()
     (frozen / "ppo_continuous_bae.py").touch()
     result = subprocess.run(
-        ["bash", script, "--dry-run", "--code", str(frozen), str(tmp_path), "1", "2", "6"],
+        ["bash", script, "--dry-run", "--code", str(frozen), str(tmp_path), "1", "2", "6", "8"],
         capture_output=True,
         text=True,
     )
     assert result.returncode == 0, result.stderr
     lines = result.stdout.strip().splitlines()
     names = [line.split("--run-name ")[1].split()[0] for line in lines]
-    cartpole, cheetah = "dm_control-cartpole-three_poles-v0", "HalfCheetahBulletEnv-v0"
+    cartpole, cheetah, quadruped = (
+        "dm_control-cartpole-three_poles-v0",
+        "HalfCheetahBulletEnv-v0",
+        "dm_control-quadruped-run-v0",
+    )
     assert names == (
         [f"starpilot__{m}__1" for m in ("gae", "bae")]
         + [f"{cheetah}__bae-authors__{s}" for s in range(1, 6)]
         + [f"{cartpole}__drac__4", f"{cartpole}__rad__5", f"{cartpole}__drac__5"]
         + [f"{cheetah}__{m}__{s}" for s in range(1, 6) for m in ("rad", "drac")]
+        + [f"{quadruped}__{m}__{s}" for s in range(1, 6) for m in ("rad", "drac")]
     )
     assert all(
         f"{ROOT}/ppo_procgen_bae.py" in line and "--total-timesteps 1000000" in line and "--bf16" in line
@@ -453,11 +458,11 @@ def test_paper_budget_blocks_run_in_order_on_the_frozen_code_and_unknown_blocks_
             .stdout.strip()
             .splitlines()
         )
-        == 70
+        == 80
     )
     empty = tmp_path / "empty"
-    refused = subprocess.run(["bash", script, str(empty), "1", "8"], capture_output=True, text=True)
-    assert refused.returncode == 2 and "unknown block '8'" in refused.stderr and not empty.exists()
+    refused = subprocess.run(["bash", script, str(empty), "1", "9"], capture_output=True, text=True)
+    assert refused.returncode == 2 and "unknown block '9'" in refused.stderr and not empty.exists()
 
 
 def test_paper_budget_lanes_run_every_run_once_two_at_a_time_without_waiting_at_a_block_end(tmp_path):
