@@ -19,7 +19,7 @@
 # Continuous runs save their final model (--save-model). --dry-run prints the commands.
 set -euo pipefail
 
-usage() { sed -n '2,19p' "$0" | sed 's/^# \{0,1\}//'; }
+usage() { awk 'NR > 1 && !/^#/ { exit } NR > 1 { sub(/^# ?/, ""); print }' "$0"; }  # the comment above
 die() { echo "paper_budget.sh: error: $*" >&2; exit 2; }
 dry_run=(); code=$(cd "$(dirname "$0")/.." && pwd)
 while [ $# -gt 0 ]; do
@@ -32,9 +32,11 @@ while [ $# -gt 0 ]; do
 done
 [ $# -ge 1 ] || { usage >&2; exit 2; }
 run_dir=$1; shift
-blocks=("$@"); [ ${#blocks[@]} -gt 0 ] || blocks=(1 2 3 4 5 6 7 8)
+all_blocks=(1 2 3 4 5 6 7 8)
+blocks=("$@"); [ ${#blocks[@]} -gt 0 ] || blocks=("${all_blocks[@]}")
 for block in "${blocks[@]}"; do  # all checked before any runs
-  case "$block" in [1-8]) ;; *) die "unknown block '$block' (choose from 1 2 3 4 5 6 7 8)" ;; esac
+  known=0; for b in "${all_blocks[@]}"; do [ "$block" = "$b" ] && known=1; done
+  [ "$known" = 1 ] || die "unknown block '$block' (choose from ${all_blocks[*]})"
 done
 sweep="$(cd "$(dirname "$0")" && pwd)/sweep.sh"
 common=(--jobs 1 --cpus 1 --run-dir "$run_dir" "${dry_run[@]}")
