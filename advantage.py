@@ -76,3 +76,22 @@ def bae(rewards, values, dones, next_value, next_done, gamma: float, gae_lambda:
             f"{tuple(values.shape)} and {tuple(next_value.shape)}"
         )
     return gae(rewards, values.mean(0), dones, next_value.mean(0), next_done, gamma, gae_lambda)
+
+
+def bae_diagnostics(rewards, values, dones, next_value, next_done, gamma: float, gae_lambda: float):
+    """How far BAE moves one rollout's advantages from GAE's on the clean values (both before normalisation).
+
+    Arguments as for ``bae``. Returns 0-dim tensors: ``value_gap``, the mean |V(f(s)) - V(s)| over the M
+    copies; ``advantage_distance``, ||A_BAE - A_GAE|| / ||A_GAE|| (L2 over the rollout);
+    ``advantage_correlation``, their Pearson correlation; ``advantage_sign_flips``, the share of steps whose
+    two advantages differ in sign.
+    """
+    a_gae = gae(rewards, values[0], dones, next_value[0], next_done, gamma, gae_lambda).reshape(-1)
+    a_bae = bae(rewards, values, dones, next_value, next_done, gamma, gae_lambda).reshape(-1)
+    centred = torch.stack((a_gae - a_gae.mean(), a_bae - a_bae.mean()))
+    return {
+        "value_gap": (values[1:] - values[0]).abs().mean(),
+        "advantage_distance": (a_bae - a_gae).norm() / a_gae.norm(),
+        "advantage_correlation": (centred[0] * centred[1]).sum() / centred.norm(dim=1).prod(),
+        "advantage_sign_flips": (torch.sign(a_bae) != torch.sign(a_gae)).to(a_gae.dtype).mean(),
+    }

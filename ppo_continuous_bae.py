@@ -35,7 +35,7 @@ from torch.distributions import Normal
 from torch.utils.tensorboard import SummaryWriter
 
 import augmentations
-from advantage import bae, gae
+from advantage import bae, bae_diagnostics, gae
 
 PROG = "ppo_continuous_bae.py"
 RETURN_WINDOW = 20  # episodes whose mean return each update prints
@@ -931,11 +931,13 @@ def check_parameters(agent, iteration, last_checkpoint):
         )
 
 
-def log_update(writer, args, iteration, global_step, lr, sps, stats, clipfracs, value_sets, returns, recent_returns):
+def log_update(
+    writer, args, iteration, global_step, lr, sps, stats, clipfracs, value_sets, returns, recent_returns, bae_stats
+):
     """One update's scalars, under CleanRL's names, and its progress line."""
     values = value_sets[0, :-1]
-    if len(value_sets) > 1:  # BAE: how far the augmented copies' values are from the clean ones
-        writer.add_scalar("charts/bae_value_gap", (value_sets[1:, :-1] - values).abs().mean().item(), global_step)
+    for name, value in bae_stats.items():  # BAE: how far its copies' values and its advantages are from GAE's
+        writer.add_scalar(f"charts/bae_{name}", value.item(), global_step)
     y_pred, y_true = values.reshape(-1).cpu().numpy(), returns.reshape(-1).cpu().numpy()
     var_y = np.var(y_true)
     explained_var = np.nan if var_y == 0 else 1 - np.var(y_true - y_pred) / var_y
@@ -1075,6 +1077,13 @@ def main(argv=None):
                 clean = torch.cat((obs, torch.as_tensor(next_obs, device=device)[None]))  # [T+1, N, D]
                 value_sets = rollout_value_sets(agent, clean, args, augment, aug_generator)  # [M+1, T+1, N]
                 advantages, returns = advantages_and_returns(args, rewards, value_sets, dones, last_done)
+                bae_stats = (
+                    {}
+                    if args.method != "bae"
+                    else bae_diagnostics(
+                        rewards, value_sets[:, :-1], dones, value_sets[:, -1], last_done, args.gamma, args.gae_lambda
+                    )
+                )
 
             batch = {
                 "obs": obs.reshape(-1, obs_dim),
@@ -1102,7 +1111,18 @@ def main(argv=None):
 
             sps = int((global_step - start_step) / (time.time() - start_time))
             log_update(
-                writer, args, iteration, global_step, lr, sps, stats, clipfracs, value_sets, returns, recent_returns
+                writer,
+                args,
+                iteration,
+                global_step,
+                lr,
+                sps,
+                stats,
+                clipfracs,
+                value_sets,
+                returns,
+                recent_returns,
+                bae_stats,
             )
             if args.capture_video and (iteration in (1, args.num_iterations) or iteration % args.video_every == 0):
                 save_video(

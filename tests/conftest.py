@@ -7,6 +7,12 @@ sys.path.insert(0, os.path.join(ROOT, "scripts"))
 
 from tensorboard_logs import read_scalars  # noqa: E402, F401  (the tests' reader of TensorBoard logs)
 
+# What both scripts log for --method bae only (advantage.bae_diagnostics).
+BAE_TAGS = [
+    f"charts/bae_{name}"
+    for name in ("value_gap", "advantage_distance", "advantage_correlation", "advantage_sign_flips")
+]
+
 
 def usage_error_lines(main, flags, monkeypatch, capsys, env_builders):
     """Run a script's main(flags) expecting exit status 2 before any env is built; its stderr lines."""

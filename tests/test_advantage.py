@@ -1,9 +1,10 @@
-"""advantage.gae and advantage.bae against a plain reference loop."""
+"""advantage.gae, advantage.bae and advantage.bae_diagnostics against plain reference computations."""
 
+import numpy as np
 import pytest
 import torch
 
-from advantage import bae, discounted_scan, gae
+from advantage import bae, bae_diagnostics, discounted_scan, gae
 
 
 def reference_gae(rewards, values, dones, next_value, next_done, gamma, lam):
@@ -91,6 +92,29 @@ def test_bae_differs_from_clean_gae_when_augmented_values_differ():
     rewards, values, dones, next_value, next_done = rollout(20, 2, M=1, seed=5)
     clean = gae(rewards, values[0], dones, next_value[0], next_done, 0.99, 0.95)
     assert not torch.allclose(bae(rewards, values, dones, next_value, next_done, 0.99, 0.95), clean)
+
+
+@pytest.mark.parametrize("M", [1, 4])
+def test_bae_diagnostics_match_a_direct_computation(M):
+    rewards, values, dones, next_value, next_done = rollout(60, 4, M=M, seed=20 + M)
+    a_gae = reference_gae(rewards, values[0], dones, next_value[0], next_done, 0.99, 0.95).numpy().ravel()
+    a_bae = np.mean(
+        [reference_gae(rewards, values[i], dones, next_value[i], next_done, 0.99, 0.95).numpy() for i in range(M + 1)],
+        axis=0,
+    ).ravel()
+    got = {k: v.item() for k, v in bae_diagnostics(rewards, values, dones, next_value, next_done, 0.99, 0.95).items()}
+    assert got["value_gap"] == pytest.approx(np.abs(values[1:].numpy() - values[0].numpy()).mean(), rel=1e-12)
+    assert got["advantage_distance"] == pytest.approx(np.linalg.norm(a_bae - a_gae) / np.linalg.norm(a_gae), rel=1e-9)
+    assert got["advantage_correlation"] == pytest.approx(np.corrcoef(a_gae, a_bae)[0, 1], rel=1e-9)
+    assert got["advantage_sign_flips"] == pytest.approx(np.mean(np.sign(a_gae) != np.sign(a_bae)), abs=1e-12)
+    assert 0 < got["advantage_sign_flips"] < 1 and got["advantage_distance"] > 0.05
+
+
+def test_bae_diagnostics_of_identical_copies_show_no_change():
+    rewards, values, dones, next_value, next_done = rollout(30, 3, seed=4)
+    stats = bae_diagnostics(rewards, values.expand(2, -1, -1), dones, next_value.expand(2, -1), next_done, 0.99, 0.95)
+    assert stats["value_gap"] == 0 and stats["advantage_distance"] == 0 and stats["advantage_sign_flips"] == 0
+    assert stats["advantage_correlation"].item() == pytest.approx(1.0, abs=1e-12)
 
 
 def test_discounted_scan_matches_loop():

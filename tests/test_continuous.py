@@ -14,7 +14,7 @@ import torch
 from scipy import stats
 
 import ppo_continuous_bae
-from conftest import ROOT, read_scalars, usage_error_lines, video_frames
+from conftest import BAE_TAGS, ROOT, read_scalars, usage_error_lines, video_frames
 
 # Tiny runs skip torch.compile (a compile per run would dominate them); the compiled update is
 # checked against an eager reference below, and one tiny run trains with it.
@@ -59,13 +59,16 @@ def test_every_method_trains_and_logs_finite_scalars(tmp_path, env_id, method):
     scalars = train(tmp_path, "--env-id", env_id, "--method", method)
     for tag in (
         LOSSES
-        + (["charts/bae_value_gap"] if method == "bae" else [])
+        + (BAE_TAGS if method == "bae" else [])
         + (["losses/drac_policy_reg", "losses/drac_value_reg"] if method == "drac" else [])
     ):
         assert [step for step, _ in scalars[tag]] == [64, 128], tag
         assert all(math.isfinite(v) for _, v in scalars[tag]), tag
     if method == "bae":
         assert all(v > 0 for _, v in scalars["charts/bae_value_gap"])
+        assert all(0 < v < 1 for _, v in scalars["charts/bae_advantage_distance"])
+        assert all(0 < v < 1 for _, v in scalars["charts/bae_advantage_correlation"])
+        assert all(0 <= v < 0.5 for _, v in scalars["charts/bae_advantage_sign_flips"])
 
 
 @pytest.mark.slow

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 import ppo_procgen_bae
-from conftest import read_scalars, usage_error_lines, video_frames
+from conftest import BAE_TAGS, read_scalars, usage_error_lines, video_frames
 
 TINY = [
     "--num-envs",
@@ -59,9 +59,7 @@ def test_every_method_trains_and_logs_train_and_test_scalars(tmp_path, method):
         "charts/SPS",
         "charts/learning_rate",
     ]
-    tags += {"bae": ["charts/bae_value_gap"], "drac": ["losses/drac_policy_reg", "losses/drac_value_reg"]}.get(
-        method, []
-    )
+    tags += {"bae": BAE_TAGS, "drac": ["losses/drac_policy_reg", "losses/drac_value_reg"]}.get(method, [])
     for tag in tags:
         assert [step for step, _ in scalars[tag]] == [128, 256, 384, 512], tag
         assert all(math.isfinite(v) for _, v in scalars[tag]), tag
