@@ -12,7 +12,12 @@
 #   6  rad and drac: Cartpole Three Poles drac seed 4, rad and drac seed 5; HalfCheetah seeds 1-5
 #   7  Minitaur, gae and bae, seeds 1-5
 #   8  Quadruped Run, rad and drac, seeds 1-5
-# bae-authors is --method bae --bae-value-target original --aug-low 0.6 --aug-high 1.2. Blocks 2-8
+#   9  Cartpole Three Poles, the BAE variants below, seeds 1-5
+#  10  HalfCheetah, the BAE variants below, seeds 1-5
+# bae-authors is --method bae --bae-value-target original --aug-low 0.6 --aug-high 1.2. The variants of
+# blocks 9-10 span how far BAE moves the advantages from GAE's (charts/bae_advantage_distance):
+# bae-m4 --bae-num-augs 4; bae-wide --aug-low 0.2 --aug-high 1.8 (scaling with mean 1); bae-noise
+# --aug gaussian_noise --aug-std 1.0 (noise centred on the observation). Blocks 2-10
 # run 2M steps with the training scripts of --code DIR (default this checkout): keep one frozen
 # commit for the whole comparison (each run logs it) and RUN_DIR outside the checkout. Started
 # again with the same RUN_DIR it skips finished runs and resumes the others from their checkpoints.
@@ -32,7 +37,7 @@ while [ $# -gt 0 ]; do
 done
 [ $# -ge 1 ] || { usage >&2; exit 2; }
 run_dir=$1; shift
-all_blocks=(1 2 3 4 5 6 7 8)
+all_blocks=(1 2 3 4 5 6 7 8 9 10)
 blocks=("$@"); [ ${#blocks[@]} -gt 0 ] || blocks=("${all_blocks[@]}")
 for block in "${blocks[@]}"; do  # all checked before any runs
   known=0; for b in "${all_blocks[@]}"; do [ "$block" = "$b" ] && known=1; done
@@ -46,6 +51,13 @@ quadruped=(paper-dmc --envs dm_control/quadruped-run-v0)
 cartpole=(paper-dmc --envs dm_control/cartpole-three_poles-v0)
 authors=(--methods bae --label authors "${frozen[@]}" -- --save-model
          --bae-value-target original --aug-low 0.6 --aug-high 1.2)
+variants() {  # the three BAE variants of blocks 9-10, seed-major: every variant's seed before the next seed
+  for seed in 1 2 3 4 5; do
+    "$sweep" "$@" --methods bae --seeds "$seed-$seed" --label m4 "${frozen[@]}" -- --save-model --bae-num-augs 4
+    "$sweep" "$@" --methods bae --seeds "$seed-$seed" --label wide "${frozen[@]}" -- --save-model --aug-low 0.2 --aug-high 1.8
+    "$sweep" "$@" --methods bae --seeds "$seed-$seed" --label noise "${frozen[@]}" -- --save-model --aug gaussian_noise --aug-std 1.0
+  done
+}
 
 lane() {  # every block in order, one run at a time
   for block in "${blocks[@]}"; do
@@ -62,6 +74,8 @@ lane() {  # every block in order, one run at a time
          "$sweep" "${cheetah[@]}" --methods rad,drac --seeds 1-5 "${frozen[@]}" -- --save-model ;;
       7) "$sweep" paper-pybullet --envs MinitaurBulletEnv-v0 --methods gae,bae --seeds 1-5 "${frozen[@]}" -- --save-model ;;
       8) "$sweep" "${quadruped[@]}" --methods rad,drac --seeds 1-5 "${frozen[@]}" -- --save-model ;;
+      9) variants "${cartpole[@]}" ;;
+      10) variants "${cheetah[@]}" ;;
     esac
   done
 }

@@ -420,7 +420,7 @@ def test_paper_budget_blocks_run_in_order_on_the_frozen_code_and_unknown_blocks_
     frozen.mkdir()
     (frozen / "ppo_continuous_bae.py").touch()
     result = subprocess.run(
-        ["bash", script, "--dry-run", "--code", str(frozen), str(tmp_path), "1", "2", "6", "8"],
+        ["bash", script, "--dry-run", "--code", str(frozen), str(tmp_path), "1", "2", "6", "8", "9"],
         capture_output=True,
         text=True,
     )
@@ -438,6 +438,7 @@ def test_paper_budget_blocks_run_in_order_on_the_frozen_code_and_unknown_blocks_
         + [f"{cartpole}__drac__4", f"{cartpole}__rad__5", f"{cartpole}__drac__5"]
         + [f"{cheetah}__{m}__{s}" for s in range(1, 6) for m in ("rad", "drac")]
         + [f"{quadruped}__{m}__{s}" for s in range(1, 6) for m in ("rad", "drac")]
+        + [f"{cartpole}__bae-{v}__{s}" for s in range(1, 6) for v in ("m4", "wide", "noise")]
     )
     assert all(
         f"{ROOT}/ppo_procgen_bae.py" in line and "--total-timesteps 1000000" in line and "--bf16" in line
@@ -451,6 +452,10 @@ def test_paper_budget_blocks_run_in_order_on_the_frozen_code_and_unknown_blocks_
         line.rstrip().endswith("--bae-value-target original --aug-low 0.6 --aug-high 1.2") and "--method bae " in line
         for line in lines[2:7]
     )
+    variant_flags = ["--bae-num-augs 4", "--aug-low 0.2 --aug-high 1.8", "--aug gaussian_noise --aug-std 1.0"]
+    assert all(
+        "--method bae " in line and line.rstrip().endswith(variant_flags[i % 3]) for i, line in enumerate(lines[-15:])
+    )
     assert all(f"--run-dir {tmp_path} " in line for line in lines)
     assert (
         len(
@@ -458,11 +463,11 @@ def test_paper_budget_blocks_run_in_order_on_the_frozen_code_and_unknown_blocks_
             .stdout.strip()
             .splitlines()
         )
-        == 80
+        == 110
     )
     empty = tmp_path / "empty"
-    refused = subprocess.run(["bash", script, str(empty), "1", "9"], capture_output=True, text=True)
-    assert refused.returncode == 2 and "unknown block '9'" in refused.stderr and not empty.exists()
+    refused = subprocess.run(["bash", script, str(empty), "1", "11"], capture_output=True, text=True)
+    assert refused.returncode == 2 and "unknown block '11'" in refused.stderr and not empty.exists()
 
 
 def test_paper_budget_lanes_run_every_run_once_two_at_a_time_without_waiting_at_a_block_end(tmp_path):
