@@ -919,6 +919,11 @@ def video_policy(agent, seed, iteration, autocast):
     return policy
 
 
+def cpu_has_native_bf16():
+    """Whether oneDNN runs bfloat16 natively on this CPU (AVX-512 BF16 or AMX); elsewhere it is emulated."""
+    return torch.ops.mkldnn._is_mkldnn_bf16_supported()
+
+
 def main(argv=None):
     args = parse_args(argv)
     random.seed(args.seed)
@@ -929,6 +934,12 @@ def main(argv=None):
         torch.set_num_threads(args.num_threads)
     device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
     autocast = lambda: torch.autocast(device.type, dtype=torch.bfloat16, enabled=args.bf16)  # noqa: E731
+    if args.bf16 and device.type == "cpu" and not cpu_has_native_bf16():
+        print(
+            "warning: --bf16 on a CPU without native bfloat16 (no AVX-512 BF16 or AMX): it is emulated and float32 "
+            "is faster here (scripts/bench_procgen.py measures both)",
+            file=sys.stderr,
+        )
     aug_generator = torch.Generator(device=device).manual_seed(args.seed)
     augment = augmentations.make(args.aug, "image")
 

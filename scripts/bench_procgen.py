@@ -11,6 +11,11 @@ bf16 >= 1.6x float32, peak memory <= 2 GB.
 
 --optimizer-step times only the IMPALA CNN's gradient clipping and Adam step,
 torch's defaults against fused Adam and foreach clipping, interleaved.
+
+--cnn-pass times only the IMPALA CNN's forward and backward on --images images,
+float32 against bf16 autocast, interleaved: a minute's answer to whether
+--bf16 pays on this machine (it is emulated, and slower, on a CPU without
+native bfloat16). Every mode first prints the CPU and whether it has native bf16.
 """
 
 import argparse
@@ -68,6 +73,45 @@ def time_optimizer_steps(rounds, steps=200):
     return {name: statistics.median(t[1:]) for name, t in times.items()}
 
 
+def time_cnn_passes(rounds, images):
+    """Median images/s of one forward and backward of the IMPALA CNN (policy and value heads), per precision."""
+    import time
+
+    import torch
+
+    sys.path.insert(0, ROOT)
+    import ppo_procgen_bae
+
+    torch.manual_seed(0)
+    agent = ppo_procgen_bae.Agent(15).to(memory_format=torch.channels_last)
+    batch = torch.randint(0, 256, (images, 64, 64, 3), dtype=torch.uint8)
+    rates = {"float32": [], "bf16": []}
+    for _ in range(rounds + 1):  # the first round warms up
+        for precision in rates:
+            start = time.perf_counter()
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16"):
+                logits, value = agent(batch)
+                loss = logits.float().logsumexp(-1).mean() + value.float().square().mean()
+            loss.backward()
+            rates[precision].append(images / (time.perf_counter() - start))
+    return {precision: statistics.median(r[1:]) for precision, r in rates.items()}
+
+
+def cpu_line():
+    import platform
+
+    import torch
+
+    model = platform.processor() or platform.machine()
+    if os.path.exists("/proc/cpuinfo"):
+        with open("/proc/cpuinfo") as f:
+            model = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), model)
+    return (
+        f"CPU: {model}; torch capability {torch.backends.cpu.get_cpu_capability()}; "
+        f"native bf16: {torch.ops.mkldnn._is_mkldnn_bf16_supported()}"
+    )
+
+
 def main():
     if sys.argv[1:2] == ["--child"]:
         return child(sys.argv[2:])
@@ -93,9 +137,18 @@ def main():
         action="store_true",
         help="time only gradient clipping and the Adam step, torch's defaults against fused/foreach",
     )
+    p.add_argument("--cnn-pass", action="store_true", help="time only the CNN's forward and backward, float32 and bf16")
+    p.add_argument("--images", type=int, default=128, help="--cnn-pass: images per forward and backward")
     args, extra = p.parse_known_args()
-    if args.rounds <= 0 or args.updates <= 0:
-        p.error("--rounds and --updates must be positive")
+    if args.rounds <= 0 or args.updates <= 0 or args.images <= 0:
+        p.error("--rounds, --updates and --images must be positive")
+    print(cpu_line(), flush=True)
+    if args.cnn_pass:
+        rates = time_cnn_passes(args.rounds, args.images)
+        for precision, rate in rates.items():
+            print(f"{precision:8s} {rate:6.1f} images/s ({args.images} images, fwd + bwd, median of {args.rounds})")
+        print(f"bf16 / float32: {rates['bf16'] / rates['float32']:.2f}x")
+        return
     if args.optimizer_step:
         for name, ms in time_optimizer_steps(args.rounds).items():
             print(f"{name:26s} {ms:6.2f} ms per step (clip + Adam, median of {args.rounds} interleaved rounds)")

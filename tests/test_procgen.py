@@ -190,6 +190,27 @@ def test_bad_input_one_error_line_exit_2_before_any_env(flags, message, monkeypa
     assert len(err) == 1 and message in err[0], err
 
 
+@pytest.mark.parametrize("native", [False, True])
+def test_bf16_on_a_cpu_without_native_bf16_warns_once(native, monkeypatch, capsys):
+    monkeypatch.setattr(ppo_procgen_bae, "cpu_has_native_bf16", lambda: native)
+    monkeypatch.setattr(ppo_procgen_bae.torch.cuda, "is_available", lambda: False)
+
+    class Built(Exception):
+        pass
+
+    def stop(*args, **kwargs):
+        raise Built
+
+    monkeypatch.setattr(ppo_procgen_bae, "make_train_envs", stop)
+    with pytest.raises(Built):
+        ppo_procgen_bae.main(["--bf16", "--run-dir", "/nonexistent-run-dir"])
+    warnings = [line for line in capsys.readouterr().err.splitlines() if "bfloat16" in line]
+    if native:
+        assert warnings == []
+    else:
+        assert len(warnings) == 1 and "float32 is faster" in warnings[0], warnings
+
+
 @pytest.mark.slow
 def test_update_chunks_accumulate_the_whole_minibatch_gradient_and_statistics(tmp_path, monkeypatch):
     """With the same seed the first minibatch is the same samples; its gradient accumulated over
