@@ -328,10 +328,15 @@ def load_checkpoint(path):
 
 
 def argument_conflicts(saved, current):
+    """The flags that differ from the checkpoint's and may not. The budget may: with a constant learning rate
+    nothing depends on it, so a run continued to a larger --total-timesteps is the run started with it."""
+    derived = {"batch_size", "minibatch_size", "num_iterations"}  # they follow from the flags compared
+    changeable = RESUMABLE_CHANGES | derived | (set() if current["anneal_lr"] else {"total_timesteps"})
     return [
-        f"--{k.replace('_', '-')} {current[k]} (checkpoint: {saved.get(k)})"
+        f"--{k.replace('_', '-')} {current[k]} (checkpoint: {saved.get(k)}"
+        + ("; --anneal-lr makes the schedule depend on it)" if k == "total_timesteps" else ")")
         for k in sorted(current)
-        if k not in RESUMABLE_CHANGES and saved.get(k) != current[k]
+        if k not in changeable and saved.get(k) != current[k]
     ]
 
 
@@ -367,6 +372,11 @@ def resolve_run(args):
             usage_error(str(e))
         if checkpoint is not None:
             args.run_name = checkpoint["args"]["run_name"]
+            if checkpoint["iteration"] > args.num_iterations:
+                usage_error(
+                    f"the checkpoint is after update {checkpoint['iteration']}, past --total-timesteps "
+                    f"{args.total_timesteps} ({args.num_iterations} updates)"
+                )
     if args.run_name is None:
         args.run_name = (
             f"{args.env_id.replace('/', '-')}__{args.exp_name}__{args.method}__{args.seed}__{int(time.time())}"

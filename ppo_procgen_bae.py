@@ -343,10 +343,15 @@ def load_checkpoint(path):
 
 
 def argument_conflicts(saved, current):
+    """The flags that differ from the checkpoint's and may not. The budget may: with a constant learning rate
+    nothing depends on it, so a run continued to a larger --total-timesteps is the run started with it."""
+    derived = {"batch_size", "minibatch_size", "num_iterations"}  # they follow from the flags compared
+    changeable = RESUMABLE_CHANGES | derived | (set() if current["anneal_lr"] else {"total_timesteps"})
     return [
-        f"--{k.replace('_', '-')} {current[k]} (checkpoint: {saved.get(k)})"
+        f"--{k.replace('_', '-')} {current[k]} (checkpoint: {saved.get(k)}"
+        + ("; --anneal-lr makes the schedule depend on it)" if k == "total_timesteps" else ")")
         for k in sorted(current)
-        if k not in RESUMABLE_CHANGES and saved.get(k) != current[k]
+        if k not in changeable and saved.get(k) != current[k]
     ]
 
 
@@ -382,6 +387,11 @@ def resolve_run(args):
             usage_error(str(e))
         if checkpoint is not None:
             args.run_name = checkpoint["args"]["run_name"]
+            if checkpoint["iteration"] > args.num_iterations:
+                usage_error(
+                    f"the checkpoint is after update {checkpoint['iteration']}, past --total-timesteps "
+                    f"{args.total_timesteps} ({args.num_iterations} updates)"
+                )
     if args.run_name is None:
         args.run_name = (
             f"{args.env_id.replace('/', '-')}__{args.exp_name}__{args.method}__{args.seed}__{int(time.time())}"
@@ -894,12 +904,16 @@ def save_video(run_path, iteration, env, policy, seed, max_steps, tracking, glob
 
 def evaluate_test_levels(agent, test_envs, test_obs, args, writer, global_step, autocast):
     """--eval-steps steps of the test environments (the full level distribution), their episodes carried over
-    between evaluations and logged as charts/test_episodic_return. Returns the next test observations."""
+    between evaluations and logged as charts/test_episodic_return. Returns the next test observations.
+    Actions are sampled with a generator of its own: how often the test levels are played (--eval-every,
+    the extra evaluation after the last update) changes nothing in training."""
+    generator = torch.Generator(device=test_obs.device).manual_seed(args.seed * 100_003 + global_step)
     with torch.inference_mode():
         for _ in range(args.eval_steps):
             with autocast():
                 logits = agent(test_obs)[0]
-            action = logits.argmax(-1) if args.eval_greedy else Categorical(logits=logits).sample()
+            probs = torch.softmax(logits.float(), -1)
+            action = logits.argmax(-1) if args.eval_greedy else torch.multinomial(probs, 1, generator=generator)[:, 0]
             test_obs_np, _, _, _, infos = test_envs.step(action.cpu().numpy())
             test_obs = torch.as_tensor(test_obs_np, device=test_obs.device)
             log_episodes(writer, infos, global_step, prefix="charts/test_")

@@ -190,6 +190,72 @@ def test_a_run_resumed_mid_way_continues_from_what_the_checkpoint_and_the_uninte
     assert logged["killed"]["losses/value_loss"][:2] == logged["whole"]["losses/value_loss"][:2]
 
 
+PROCGEN_TINY = ["--env-id", "starpilot", "--num-envs", "4", "--num-steps", "32", "--num-minibatches", "2"]
+PROCGEN_TINY += ["--update-epochs", "1", "--num-eval-envs", "2", "--eval-steps", "8", "--eval-every", "3"]
+
+
+@pytest.mark.parametrize(
+    "module,flags",
+    [(ppo_continuous_bae, [*ENV, *TINY, "--no-compile", "--no-anneal-lr"]), (ppo_procgen_bae, PROCGEN_TINY)],
+)
+def test_a_finished_run_continued_to_a_larger_budget_is_the_run_started_with_it(tmp_path, monkeypatch, module, flags):
+    """A run to 2 updates, resumed with --total-timesteps of 4, continues from the state a 4-update run holds
+    at update 2 (killed there and resumed, so that both start fresh episodes alike) and logs the same scalars
+    for updates 3 and 4. Procgen's extra test-level evaluation after a run's last update (2 is no multiple of
+    --eval-every 3) draws nothing from the training's generators."""
+    batch = 64 if module is ppo_continuous_bae else 128
+    common = [*flags, "--checkpoint-every", "2", "--seed", "5", "--run-name", "run"]
+    module.main([*common, "--total-timesteps", str(2 * batch), "--run-dir", str(tmp_path / "short")])
+
+    write_checkpoint = module.write_checkpoint
+
+    def write_then_die(checkpoint_dir, iteration, state, writer):
+        path = write_checkpoint(checkpoint_dir, iteration, state, writer)
+        if iteration == 2:
+            raise Killed
+        return path
+
+    monkeypatch.setattr(module, "write_checkpoint", write_then_die)
+    with pytest.raises(Killed):
+        module.main([*common, "--total-timesteps", str(4 * batch), "--run-dir", str(tmp_path / "long")])
+    monkeypatch.setattr(module, "write_checkpoint", write_checkpoint)
+
+    restore, resumed = module.restore_training_state, {}
+
+    def restore_and_capture(checkpoint, *objects):
+        restore(checkpoint, *objects)
+        args = argparse.Namespace(**checkpoint["args"])
+        state = module.training_state(args, checkpoint["iteration"], checkpoint["global_step"], *objects)
+        resumed[checkpoint["args"]["run_dir"]] = {k: copy.deepcopy(v) for k, v in state.items() if k != "args"}
+
+    monkeypatch.setattr(module, "restore_training_state", restore_and_capture)
+    for name in ("short", "long"):
+        module.main(
+            [*common, "--total-timesteps", str(4 * batch), "--run-dir", str(tmp_path / name), "--resume", "auto"]
+        )
+    short, long = resumed[str(tmp_path / "short")], resumed[str(tmp_path / "long")]
+    assert short["iteration"] == 2
+    assert_same(short, long)
+    logged = {name: read_scalars(str(tmp_path / name / "run")) for name in ("short", "long")}
+    assert logged["short"].keys() == logged["long"].keys()
+    for tag in sorted(logged["short"].keys() - {"charts/SPS"}):
+        assert logged["short"][tag] == logged["long"][tag], tag
+    assert [s for s, _ in logged["short"]["losses/value_loss"]] == [u * batch for u in range(1, 5)]
+
+
+def test_a_larger_budget_with_anneal_lr_or_a_smaller_one_is_refused(tmp_path):
+    cases = (
+        ([], 64 * 3, f"--total-timesteps {64 * 3} (checkpoint: {64 * 2}; --anneal-lr makes the schedule depend on it)"),
+        (["--no-anneal-lr"], 64, "the checkpoint is after update 2, past --total-timesteps 64 (1 updates)"),
+    )
+    for i, (flags, total, message) in enumerate(cases):
+        subprocess.run(command(tmp_path / str(i), 64 * 2, *flags), check=True, capture_output=True)
+        resume = ["--resume", checkpoints(tmp_path / str(i))[-1]]
+        refused = subprocess.run(command(tmp_path / str(i), total, *flags, *resume), capture_output=True, text=True)
+        assert refused.returncode == 2 and len(refused.stderr.strip().splitlines()) == 1, refused.stderr
+        assert message in refused.stderr, refused.stderr
+
+
 def test_corrupt_newest_checkpoint_falls_back_and_named_path_is_refused(tmp_path):
     subprocess.run(command(tmp_path, 64 * 3), check=True, capture_output=True)
     newest, previous = checkpoints(tmp_path)[-1], checkpoints(tmp_path)[-2]
@@ -371,10 +437,14 @@ def test_procgen_sigterm_resume_save_model_and_evaluate(tmp_path):
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 128 + signal.SIGTERM, err
     stopped_at = int(out.split("stopped after update ")[1].split(";")[0])
-    # A different --total-timesteps conflicts with the checkpoint: refused, nothing run.
+    # A different --total-timesteps under --anneal-lr conflicts with the checkpoint: refused, nothing run.
     longer = [str(2 * total) if arg == str(total) else arg for arg in cmd]
-    refused = subprocess.run([*longer, "--resume", checkpoints(tmp_path)[-1]], capture_output=True, text=True)
-    assert refused.returncode == 2 and f"--total-timesteps {2 * total} (checkpoint: {total})" in refused.stderr
+    refused = subprocess.run(
+        [*longer, "--anneal-lr", "--resume", checkpoints(tmp_path)[-1]], capture_output=True, text=True
+    )
+    assert (
+        refused.returncode == 2 and f"--total-timesteps {2 * total} (checkpoint: {total}; --anneal-lr" in refused.stderr
+    )
     resumed = subprocess.run(
         [*cmd, "--resume", "auto", "--save-model", "--checkpoint-every", "0"],
         capture_output=True,
