@@ -45,6 +45,8 @@ METHODS = ("gae", "bae", "rad", "drac")
 # Paper, Sec. IV-A: amplitude-scaling range per method.
 DEFAULT_AUG_RANGE = {"bae": (0.8, 1.4), "rad": (0.6, 1.2), "drac": (0.6, 1.2), "gae": (0.6, 1.2)}
 
+SEED_RANGE = "[0, 4294967296)"  # numpy seeds are below 2**32
+
 
 class OneLineErrorParser(argparse.ArgumentParser):
     """Bad input: one error line on stderr and exit status 2."""
@@ -53,12 +55,34 @@ class OneLineErrorParser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
 
 
+class Number:
+    """An argparse type: an int or a float inside an interval such as "[1, inf)" or "(0, 1]"; nan and the
+    infinities never are (an open end at inf means: any finite value)."""
+
+    def __init__(self, kind, interval):
+        self.kind, self.interval = kind, interval
+        self.low, self.high = (float(bound) for bound in interval[1:-1].split(","))
+
+    def __call__(self, text):
+        try:
+            value = self.kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"expected {'an integer' if self.kind is int else 'a number'}, got {text!r}"
+            ) from None
+        low_ok = value >= self.low if self.interval[0] == "[" else value > self.low
+        high_ok = value <= self.high if self.interval[-1] == "]" else value < self.high
+        if not (low_ok and high_ok and abs(value) < float("inf")):
+            raise argparse.ArgumentTypeError(f"must be in {self.interval}, got {text}")
+        return value
+
+
 def usage_error(message):
     """Bad input found after parsing (an unknown environment, a checkpoint): the parser's error line."""
     OneLineErrorParser(prog=PROG).error(message)
 
 
-def parse_args(argv=None):
+def build_parser():
     p = OneLineErrorParser(
         prog=PROG,
         description=__doc__.splitlines()[0],
@@ -70,32 +94,41 @@ def parse_args(argv=None):
         help="gymnasium id: dm_control/<domain>-<task>-v0, HalfCheetahBulletEnv-v0, MinitaurBulletEnv-v0, ...",
     )
     p.add_argument("--method", default="bae", choices=METHODS, help="advantage estimator / augmentation baseline")
-    p.add_argument("--seed", type=int, default=1, help="seed of python, numpy, torch and the environments")
-    p.add_argument("--total-timesteps", type=int, default=2_000_000, help="environment steps to train for")
-    p.add_argument("--num-envs", type=int, default=1, help="parallel environments")
-    p.add_argument("--num-steps", type=int, default=2048, help="steps per environment per rollout")
-    p.add_argument("--num-minibatches", type=int, default=32, help="minibatches per epoch")
-    p.add_argument("--update-epochs", type=int, default=10, help="epochs over each rollout")
-    p.add_argument("--learning-rate", type=float, default=3e-4, help="Adam learning rate")
+    p.add_argument(
+        "--seed", type=Number(int, SEED_RANGE), default=1, help="seed of python, numpy, torch and the environments"
+    )
+    p.add_argument(
+        "--total-timesteps", type=Number(int, "[1, inf)"), default=2_000_000, help="environment steps to train for"
+    )
+    p.add_argument("--num-envs", type=Number(int, "[1, inf)"), default=1, help="parallel environments")
+    p.add_argument("--num-steps", type=Number(int, "[1, inf)"), default=2048, help="steps per environment per rollout")
+    p.add_argument("--num-minibatches", type=Number(int, "[1, inf)"), default=32, help="minibatches per epoch")
+    p.add_argument("--update-epochs", type=Number(int, "[1, inf)"), default=10, help="epochs over each rollout")
+    p.add_argument("--learning-rate", type=Number(float, "(0, inf)"), default=3e-4, help="Adam learning rate")
     p.add_argument(
         "--anneal-lr",
         action=argparse.BooleanOptionalAction,
         default=True,
         help="anneal the learning rate linearly to 0",
     )
-    p.add_argument("--gamma", type=float, default=0.99, help="discount factor")
-    p.add_argument("--gae-lambda", type=float, default=0.95, help="lambda of GAE and BAE")
+    p.add_argument("--gamma", type=Number(float, "(0, 1]"), default=0.99, help="discount factor")
+    p.add_argument("--gae-lambda", type=Number(float, "[0, 1]"), default=0.95, help="lambda of GAE and BAE")
     p.add_argument(
         "--norm-adv", action=argparse.BooleanOptionalAction, default=True, help="normalise advantages per minibatch"
     )
-    p.add_argument("--clip-coef", type=float, default=0.2, help="PPO surrogate clipping")
+    p.add_argument("--clip-coef", type=Number(float, "(0, inf)"), default=0.2, help="PPO surrogate clipping")
     p.add_argument(
         "--clip-vloss", action=argparse.BooleanOptionalAction, default=True, help="clip the value loss as PPO does"
     )
-    p.add_argument("--ent-coef", type=float, default=0.0, help="entropy bonus coefficient")
-    p.add_argument("--vf-coef", type=float, default=0.5, help="value loss coefficient")
-    p.add_argument("--max-grad-norm", type=float, default=0.5, help="gradient clipping norm")
-    p.add_argument("--target-kl", type=float, default=None, help="stop the epochs early past this approximate KL")
+    p.add_argument("--ent-coef", type=Number(float, "[0, inf)"), default=0.0, help="entropy bonus coefficient")
+    p.add_argument("--vf-coef", type=Number(float, "[0, inf)"), default=0.5, help="value loss coefficient")
+    p.add_argument("--max-grad-norm", type=Number(float, "(0, inf)"), default=0.5, help="gradient clipping norm")
+    p.add_argument(
+        "--target-kl",
+        type=Number(float, "(0, inf)"),
+        default=None,
+        help="stop the epochs early past this approximate KL",
+    )
     p.add_argument(
         "--aug",
         default="amplitude_scale",
@@ -103,13 +136,13 @@ def parse_args(argv=None):
     )
     p.add_argument(
         "--aug-low",
-        type=float,
+        type=Number(float, "[0, inf)"),
         default=None,
         help="amplitude_scale lower bound (default: 0.8 for bae, 0.6 for rad and drac)",
     )
     p.add_argument(
         "--aug-high",
-        type=float,
+        type=Number(float, "[0, inf)"),
         default=None,
         help="amplitude_scale upper bound (default: 1.4 for bae, 1.2 for rad and drac)",
     )
@@ -119,8 +152,18 @@ def parse_args(argv=None):
         default=None,
         help="amplitude_scale: one factor per observation instead of per element",
     )
-    p.add_argument("--aug-std", type=float, default=None, help="gaussian_noise standard deviation; unset means 0.1")
-    p.add_argument("--bae-num-augs", type=int, default=1, help="BAE: augmented copies M of the rollout (paper: 1)")
+    p.add_argument(
+        "--aug-std",
+        type=Number(float, "[0, inf)"),
+        default=None,
+        help="gaussian_noise standard deviation; unset means 0.1",
+    )
+    p.add_argument(
+        "--bae-num-augs",
+        type=Number(int, "[1, inf)"),
+        default=1,
+        help="BAE: augmented copies M of the rollout (paper: 1)",
+    )
     p.add_argument(
         "--bae-value-target",
         default="mean",
@@ -128,7 +171,12 @@ def parse_args(argv=None):
         help="BAE value target: mean = A_BAE + mean_i V_i; clean = A_BAE + V_0; "
         "original = A_GAE + mean_i V_i (the authors' released code)",
     )
-    p.add_argument("--drac-coef", type=float, default=0.1, help="DrAC: weight of the policy and value regularisers")
+    p.add_argument(
+        "--drac-coef",
+        type=Number(float, "[0, inf)"),
+        default=0.1,
+        help="DrAC: weight of the policy and value regularisers",
+    )
     p.add_argument(
         "--cuda",
         action=argparse.BooleanOptionalAction,
@@ -142,7 +190,9 @@ def parse_args(argv=None):
         default=True,
         help="torch.backends.cudnn.deterministic",
     )
-    p.add_argument("--num-threads", type=int, default=1, help="torch CPU threads (1 suits a 64-64 MLP)")
+    p.add_argument(
+        "--num-threads", type=Number(int, "[1, inf)"), default=1, help="torch CPU threads (1 suits a 64-64 MLP)"
+    )
     p.add_argument(
         "--compile",
         action=argparse.BooleanOptionalAction,
@@ -157,7 +207,7 @@ def parse_args(argv=None):
     )
     p.add_argument(
         "--checkpoint-every",
-        type=int,
+        type=Number(int, "[0, inf)"),
         default=50,
         help="write a checkpoint every N updates into <run>/checkpoints (0: only on stop and at the end)",
     )
@@ -180,10 +230,12 @@ def parse_args(argv=None):
         help="record an episode of the current policy to <run>/videos/update_<N>.mp4 after update 1, "
         "every --video-every updates and after the last, on an environment of its own",
     )
-    p.add_argument("--video-every", type=int, default=200, help="updates between videos (--capture-video)")
+    p.add_argument(
+        "--video-every", type=Number(int, "[1, inf)"), default=200, help="updates between videos (--capture-video)"
+    )
     p.add_argument(
         "--video-max-steps",
-        type=int,
+        type=Number(int, "[1, inf)"),
         default=None,
         help="end a recorded episode after this many steps (default: the whole episode)",
     )
@@ -196,31 +248,16 @@ def parse_args(argv=None):
     )
     p.add_argument("--wandb-project-name", default="bae-ppo", help="Weights & Biases project (--track)")
     p.add_argument("--wandb-entity", default=None, help="Weights & Biases team or user (--track)")
+    return p
+
+
+def parse_args(argv=None):
+    p = build_parser()
     args = p.parse_args(argv)
 
     if args.track and importlib.util.find_spec("wandb") is None:
         p.error("--track needs Weights & Biases, which is not installed: pip install wandb")
 
-    positive = (
-        "total_timesteps",
-        "num_envs",
-        "num_steps",
-        "num_minibatches",
-        "update_epochs",
-        "bae_num_augs",
-        "num_threads",
-        "learning_rate",
-        "video_every",
-    )
-    if args.checkpoint_every < 0:
-        p.error(f"--checkpoint-every must not be negative, got {args.checkpoint_every}")
-    if args.video_max_steps is not None and args.video_max_steps <= 0:
-        p.error(f"--video-max-steps must be positive, got {args.video_max_steps}")
-    for name in positive:
-        if getattr(args, name) <= 0:
-            p.error(f"--{name.replace('_', '-')} must be positive, got {getattr(args, name)}")
-    if not 0 < args.gamma <= 1 or not 0 <= args.gae_lambda <= 1:
-        p.error("--gamma must be in (0, 1] and --gae-lambda in [0, 1]")
     args.batch_size = args.num_envs * args.num_steps
     if args.batch_size % args.num_minibatches:
         p.error(

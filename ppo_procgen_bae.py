@@ -60,6 +60,8 @@ GAMES = (
 )
 MODES = ("easy", "hard", "extreme", "memory", "exploration")
 
+SEED_RANGE = "[0, 1073741824)"  # procgen seeds are C ints; the test levels add 10,000
+
 
 class OneLineErrorParser(argparse.ArgumentParser):
     """Bad input: one error line on stderr and exit status 2."""
@@ -68,12 +70,34 @@ class OneLineErrorParser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
 
 
+class Number:
+    """An argparse type: an int or a float inside an interval such as "[1, inf)" or "(0, 1]"; nan and the
+    infinities never are (an open end at inf means: any finite value)."""
+
+    def __init__(self, kind, interval):
+        self.kind, self.interval = kind, interval
+        self.low, self.high = (float(bound) for bound in interval[1:-1].split(","))
+
+    def __call__(self, text):
+        try:
+            value = self.kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"expected {'an integer' if self.kind is int else 'a number'}, got {text!r}"
+            ) from None
+        low_ok = value >= self.low if self.interval[0] == "[" else value > self.low
+        high_ok = value <= self.high if self.interval[-1] == "]" else value < self.high
+        if not (low_ok and high_ok and abs(value) < float("inf")):
+            raise argparse.ArgumentTypeError(f"must be in {self.interval}, got {text}")
+        return value
+
+
 def usage_error(message):
     """Bad input found after parsing (an unknown environment, a checkpoint): the parser's error line."""
     OneLineErrorParser(prog=PROG).error(message)
 
 
-def parse_args(argv=None):
+def build_parser():
     p = OneLineErrorParser(
         prog=PROG,
         description=__doc__.splitlines()[0],
@@ -81,41 +105,55 @@ def parse_args(argv=None):
     )
     p.add_argument("--env-id", default="starpilot", help=f"Procgen game: {', '.join(GAMES)}")
     p.add_argument("--distribution-mode", default="easy", choices=MODES, help="Procgen difficulty")
-    p.add_argument("--num-levels", type=int, default=200, help="training levels (0: all)")
-    p.add_argument("--start-level", type=int, default=0, help="first training level")
+    p.add_argument("--num-levels", type=Number(int, "[0, 2147483648)"), default=200, help="training levels (0: all)")
+    p.add_argument("--start-level", type=Number(int, "[0, 2147483648)"), default=0, help="first training level")
     p.add_argument("--method", default="bae", choices=METHODS, help="advantage estimator / augmentation baseline")
-    p.add_argument("--seed", type=int, default=1, help="seed of python, numpy, torch and the environments")
-    p.add_argument("--total-timesteps", type=int, default=25_000_000, help="environment steps to train for")
-    p.add_argument("--num-envs", type=int, default=64, help="parallel training environments")
-    p.add_argument("--num-steps", type=int, default=256, help="steps per environment per rollout")
-    p.add_argument("--num-minibatches", type=int, default=8, help="minibatches per epoch")
-    p.add_argument("--update-epochs", type=int, default=3, help="epochs over each rollout")
-    p.add_argument("--learning-rate", type=float, default=5e-4, help="Adam learning rate")
+    p.add_argument(
+        "--seed", type=Number(int, SEED_RANGE), default=1, help="seed of python, numpy, torch and the environments"
+    )
+    p.add_argument(
+        "--total-timesteps", type=Number(int, "[1, inf)"), default=25_000_000, help="environment steps to train for"
+    )
+    p.add_argument("--num-envs", type=Number(int, "[1, inf)"), default=64, help="parallel training environments")
+    p.add_argument("--num-steps", type=Number(int, "[1, inf)"), default=256, help="steps per environment per rollout")
+    p.add_argument("--num-minibatches", type=Number(int, "[1, inf)"), default=8, help="minibatches per epoch")
+    p.add_argument("--update-epochs", type=Number(int, "[1, inf)"), default=3, help="epochs over each rollout")
+    p.add_argument("--learning-rate", type=Number(float, "(0, inf)"), default=5e-4, help="Adam learning rate")
     p.add_argument(
         "--anneal-lr",
         action=argparse.BooleanOptionalAction,
         default=False,
         help="anneal the learning rate linearly to 0",
     )
-    p.add_argument("--gamma", type=float, default=0.999, help="discount factor")
-    p.add_argument("--gae-lambda", type=float, default=0.95, help="lambda of GAE and BAE")
+    p.add_argument("--gamma", type=Number(float, "(0, 1]"), default=0.999, help="discount factor")
+    p.add_argument("--gae-lambda", type=Number(float, "[0, 1]"), default=0.95, help="lambda of GAE and BAE")
     p.add_argument(
         "--norm-adv", action=argparse.BooleanOptionalAction, default=True, help="normalise advantages per minibatch"
     )
-    p.add_argument("--clip-coef", type=float, default=0.2, help="PPO surrogate clipping")
+    p.add_argument("--clip-coef", type=Number(float, "(0, inf)"), default=0.2, help="PPO surrogate clipping")
     p.add_argument(
         "--clip-vloss", action=argparse.BooleanOptionalAction, default=True, help="clip the value loss as PPO does"
     )
-    p.add_argument("--ent-coef", type=float, default=0.01, help="entropy bonus coefficient")
-    p.add_argument("--vf-coef", type=float, default=0.5, help="value loss coefficient")
-    p.add_argument("--max-grad-norm", type=float, default=0.5, help="gradient clipping norm")
-    p.add_argument("--target-kl", type=float, default=None, help="stop the epochs early past this approximate KL")
+    p.add_argument("--ent-coef", type=Number(float, "[0, inf)"), default=0.01, help="entropy bonus coefficient")
+    p.add_argument("--vf-coef", type=Number(float, "[0, inf)"), default=0.5, help="value loss coefficient")
+    p.add_argument("--max-grad-norm", type=Number(float, "(0, inf)"), default=0.5, help="gradient clipping norm")
+    p.add_argument(
+        "--target-kl",
+        type=Number(float, "(0, inf)"),
+        default=None,
+        help="stop the epochs early past this approximate KL",
+    )
     p.add_argument(
         "--aug",
         default="cutout_color",
         help=f"augmentation for bae/rad/drac: {', '.join(augmentations.names('image'))}",
     )
-    p.add_argument("--bae-num-augs", type=int, default=1, help="BAE: augmented copies M of the rollout (paper: 1)")
+    p.add_argument(
+        "--bae-num-augs",
+        type=Number(int, "[1, inf)"),
+        default=1,
+        help="BAE: augmented copies M of the rollout (paper: 1)",
+    )
     p.add_argument(
         "--bae-value-target",
         default="mean",
@@ -125,23 +163,40 @@ def parse_args(argv=None):
     )
     p.add_argument(
         "--bae-chunk",
-        type=int,
+        type=Number(int, "[1, inf)"),
         default=None,
         help="BAE: images per batched value pass after the rollout (default: 2048 on CUDA, 128 on "
         "a CPU, where large batches run slower: scripts/bench_value_pass.py)",
     )
     p.add_argument(
         "--update-chunk",
-        type=int,
+        type=Number(int, "[1, inf)"),
         default=None,
         help="images per forward/backward pass in the update; gradients accumulate over the "
         "minibatch (default: the whole minibatch on CUDA, 512 on a CPU, where it is faster "
         "and bounds peak memory)",
     )
-    p.add_argument("--drac-coef", type=float, default=0.1, help="DrAC: weight of the policy and value regularisers")
-    p.add_argument("--num-eval-envs", type=int, default=64, help="test environments on the full level distribution")
-    p.add_argument("--eval-every", type=int, default=4, help="evaluate on the test environments every N updates")
-    p.add_argument("--eval-steps", type=int, default=256, help="steps per test environment per evaluation")
+    p.add_argument(
+        "--drac-coef",
+        type=Number(float, "[0, inf)"),
+        default=0.1,
+        help="DrAC: weight of the policy and value regularisers",
+    )
+    p.add_argument(
+        "--num-eval-envs",
+        type=Number(int, "[1, inf)"),
+        default=64,
+        help="test environments on the full level distribution",
+    )
+    p.add_argument(
+        "--eval-every",
+        type=Number(int, "[1, inf)"),
+        default=4,
+        help="evaluate on the test environments every N updates",
+    )
+    p.add_argument(
+        "--eval-steps", type=Number(int, "[1, inf)"), default=256, help="steps per test environment per evaluation"
+    )
     p.add_argument(
         "--eval-greedy",
         action=argparse.BooleanOptionalAction,
@@ -161,7 +216,9 @@ def parse_args(argv=None):
         default=True,
         help="torch.backends.cudnn.deterministic",
     )
-    p.add_argument("--num-threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
+    p.add_argument(
+        "--num-threads", type=Number(int, "[1, inf)"), default=None, help="torch CPU threads (default: torch's choice)"
+    )
     p.add_argument("--exp-name", default=os.path.basename(__file__)[: -len(".py")], help="experiment name")
     p.add_argument("--run-dir", default="runs", help="TensorBoard logs go to <run-dir>/<run name>")
     p.add_argument(
@@ -169,7 +226,7 @@ def parse_args(argv=None):
     )
     p.add_argument(
         "--checkpoint-every",
-        type=int,
+        type=Number(int, "[0, inf)"),
         default=25,
         help="write a checkpoint every N updates into <run>/checkpoints (0: only on stop and at the end)",
     )
@@ -192,10 +249,12 @@ def parse_args(argv=None):
         help="record an episode of the current policy to <run>/videos/update_<N>.mp4 after update 1, "
         "every --video-every updates and after the last, on an environment of its own",
     )
-    p.add_argument("--video-every", type=int, default=200, help="updates between videos (--capture-video)")
+    p.add_argument(
+        "--video-every", type=Number(int, "[1, inf)"), default=200, help="updates between videos (--capture-video)"
+    )
     p.add_argument(
         "--video-max-steps",
-        type=int,
+        type=Number(int, "[1, inf)"),
         default=None,
         help="end a recorded episode after this many steps (default: the whole episode)",
     )
@@ -208,6 +267,11 @@ def parse_args(argv=None):
     )
     p.add_argument("--wandb-project-name", default="bae-ppo", help="Weights & Biases project (--track)")
     p.add_argument("--wandb-entity", default=None, help="Weights & Biases team or user (--track)")
+    return p
+
+
+def parse_args(argv=None):
+    p = build_parser()
     args = p.parse_args(argv)
 
     if args.track and importlib.util.find_spec("wandb") is None:
@@ -215,32 +279,6 @@ def parse_args(argv=None):
 
     if args.env_id not in GAMES:
         p.error(f"unknown Procgen game '{args.env_id}' (choose from: {', '.join(GAMES)})")
-    positive = (
-        "total_timesteps",
-        "num_envs",
-        "num_steps",
-        "num_minibatches",
-        "update_epochs",
-        "bae_num_augs",
-        "num_eval_envs",
-        "eval_every",
-        "eval_steps",
-        "learning_rate",
-        "video_every",
-    )
-    for name in positive:
-        if getattr(args, name) <= 0:
-            p.error(f"--{name.replace('_', '-')} must be positive, got {getattr(args, name)}")
-    if args.checkpoint_every < 0:
-        p.error(f"--checkpoint-every must not be negative, got {args.checkpoint_every}")
-    if args.video_max_steps is not None and args.video_max_steps <= 0:
-        p.error(f"--video-max-steps must be positive, got {args.video_max_steps}")
-    if args.num_threads is not None and args.num_threads <= 0:
-        p.error(f"--num-threads must be positive, got {args.num_threads}")
-    if args.num_levels < 0 or args.start_level < 0:
-        p.error("--num-levels and --start-level must not be negative")
-    if not 0 < args.gamma <= 1 or not 0 <= args.gae_lambda <= 1:
-        p.error("--gamma must be in (0, 1] and --gae-lambda in [0, 1]")
     args.batch_size = args.num_envs * args.num_steps
     if args.batch_size % args.num_minibatches:
         p.error(
@@ -253,12 +291,8 @@ def parse_args(argv=None):
     on_cuda = args.cuda and torch.cuda.is_available()
     if args.bae_chunk is None:
         args.bae_chunk = 2048 if on_cuda else 128
-    elif args.bae_chunk <= 0:
-        p.error(f"--bae-chunk must be positive, got {args.bae_chunk}")
     if args.update_chunk is None:
         args.update_chunk = args.minibatch_size if on_cuda else 512
-    elif args.update_chunk <= 0:
-        p.error(f"--update-chunk must be positive, got {args.update_chunk}")
     args.num_iterations = args.total_timesteps // args.batch_size
     try:
         augmentations.make(args.aug, "image")

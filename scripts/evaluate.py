@@ -113,12 +113,12 @@ def evaluate_procgen(train_args, saved, args):
     }
 
 
-def main():
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def build_parser():
+    p = ppo_continuous_bae.OneLineErrorParser(prog="evaluate.py", description=__doc__.splitlines()[0])
     p.add_argument("model", help="model.pt or checkpoints/update_*.pt of a run")
     p.add_argument(
         "--episodes",
-        type=int,
+        type=ppo_continuous_bae.Number(int, "[1, inf)"),
         default=10,
         help="episodes to average over (Procgen: that many environments, one episode each, on the "
         "training levels and on the full distribution) (default: 10)",
@@ -130,7 +130,12 @@ def main():
         help="the mean (continuous) or argmax (Procgen) action; --no-greedy samples from the policy, "
         "as ppo_procgen_bae.py's test returns do unless --eval-greedy (default: greedy)",
     )
-    p.add_argument("--seed", type=int, default=0, help="seed of the evaluation episodes (default: 0)")
+    p.add_argument(
+        "--seed",
+        type=ppo_continuous_bae.Number(int, ppo_procgen_bae.SEED_RANGE),  # the narrower of the two scripts'
+        default=0,
+        help="seed of the evaluation episodes (default: 0)",
+    )
     p.add_argument(
         "--video",
         default=None,
@@ -143,9 +148,12 @@ def main():
         action="store_true",
         help="evaluate a uniformly random policy on the model's environments instead of the model",
     )
-    args = p.parse_args()
-    if args.episodes <= 0:
-        p.exit(2, f"evaluate.py: error: --episodes must be positive, got {args.episodes}\n")
+    return p
+
+
+def main(argv=None):
+    p = build_parser()
+    args = p.parse_args(argv)
     try:
         saved = ppo_continuous_bae.load_checkpoint(args.model)
         train_args = saved["args"]

@@ -170,11 +170,7 @@ def test_observations_are_uint8_nhwc_and_model_takes_them():
     [
         (["--env-id", "starpilott"], "unknown Procgen game 'starpilott'"),
         (["--aug", "amplitude_scale"], "augmentation 'amplitude_scale' is for vector observations"),
-        (["--num-envs", "0"], "--num-envs must be positive"),
-        (["--bae-chunk", "-1"], "--bae-chunk must be positive"),
-        (["--eval-steps", "0"], "--eval-steps must be positive"),
-        (["--update-chunk", "0"], "--update-chunk must be positive"),
-        (["--num-levels", "-5"], "must not be negative"),
+        (["--num-levels", "-5"], "argument --num-levels: must be in [0, 2147483648), got -5"),
         (["--num-minibatches", "7"], "does not divide the batch"),
         (["--distribution-mode", "medium"], "invalid choice: 'medium'"),
     ],

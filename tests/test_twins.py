@@ -15,7 +15,8 @@ TWINS = (ppo_continuous_bae, ppo_procgen_bae)
 # Top-level definitions both scripts have that must differ, each for its reason. Every other definition
 # under the same name in both must be identical.
 MUST_DIFFER = {
-    "parse_args": "each script's flags and the paper's per-task defaults (the shared flags: the test below)",
+    "build_parser": "each script's flags and the paper's per-task defaults (the shared flags: the test below)",
+    "parse_args": "each script's own checks across flags (environment ids, augmentation parameters, devices)",
     "training_state": "the continuous optimiser is Adam written out, with observation statistics and action noise;"
     " Procgen's is torch.optim.Adam with reward statistics only",
     "restore_training_state": "the same difference, restoring",
@@ -82,28 +83,13 @@ def test_shared_flags_have_the_same_defaults_and_help():
         "exp_name",
         "bae_value_target",
         "aug_std",
-        "cuda",
-    }  # the continuous script stays on the CPU unless asked: its CUDA path has never been run
-    actions = [{a.dest: a for a in parser_of(module)._actions} for module in TWINS]
+        "cuda",  # the continuous script stays on the CPU unless asked: its CUDA path has never been run
+        "seed",  # SEED_RANGE: procgen's seeds are C ints, numpy's below 2**32
+    }
+    actions = [{a.dest: a for a in module.build_parser()._actions} for module in TWINS]
     shared = (set(actions[0]) & set(actions[1])) - per_task - {"help"}
     assert len(shared) > 15
     for dest in sorted(shared):
         first, second = actions[0][dest], actions[1][dest]
         assert (first.default, first.help, type(first)) == (second.default, second.help, type(second)), dest
-
-
-def parser_of(module):
-    """The script's ArgumentParser, captured as parse_args builds it."""
-    captured = {}
-    original = module.OneLineErrorParser.parse_args
-
-    def capture(self, *args, **kwargs):
-        captured["parser"] = self
-        return original(self, *args, **kwargs)
-
-    module.OneLineErrorParser.parse_args = capture
-    try:
-        module.parse_args([])
-    finally:
-        module.OneLineErrorParser.parse_args = original
-    return captured["parser"]
+        assert getattr(first.type, "interval", first.type) == getattr(second.type, "interval", second.type), dest

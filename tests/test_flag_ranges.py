@@ -1,0 +1,69 @@
+"""Every numeric flag of both scripts and of scripts/evaluate.py declares its valid interval, and each bad value
+(out of the interval, at an open end, nan, the infinities, not a number, a fraction for an integer) gives one
+error line and exit status 2 before any environment is built or any file is read."""
+
+import math
+
+import evaluate
+import pytest
+
+import ppo_continuous_bae
+import ppo_procgen_bae
+from conftest import usage_error_lines
+
+SCRIPTS = {
+    "continuous": (ppo_continuous_bae, [(ppo_continuous_bae, "make_vector_env")], []),
+    "procgen": (ppo_procgen_bae, [(ppo_procgen_bae, "make_train_envs"), (ppo_procgen_bae, "make_test_envs")], []),
+    "evaluate": (evaluate, [(ppo_continuous_bae, "load_checkpoint")], ["model.pt"]),
+}
+
+
+def numeric_flags(parser):
+    """(flag, Number) of every option typed by a Number (either script's); fails on a plain int or float option."""
+    plain = [a.option_strings[0] for a in parser._actions if a.type in (int, float)]
+    assert not plain, f"numeric flags without a declared interval: {plain}"
+    return [(a.option_strings[0], a.type) for a in parser._actions if hasattr(a.type, "interval")]
+
+
+def bad_values(number):
+    values = ["nan", "inf", "-inf", "one"]
+    if number.kind is int:
+        values.append("1.5")
+    step = 1 if number.kind is int else 1e-3
+    values.append(repr(number.kind(number.low) if number.interval[0] == "(" else number.kind(number.low - step)))
+    if math.isfinite(number.high):
+        values.append(repr(number.kind(number.high) if number.interval[-1] == ")" else number.kind(number.high + step)))
+    return values
+
+
+@pytest.mark.parametrize("name", sorted(SCRIPTS))
+def test_every_numeric_flag_refuses_its_bad_values_in_one_line(name, monkeypatch, capsys):
+    module, builders, positional = SCRIPTS[name]
+    flags = numeric_flags(module.build_parser())
+    assert len(flags) >= (2 if name == "evaluate" else 20)
+    for flag, number in flags:
+        for value in bad_values(number):
+            err = usage_error_lines(module.main, [*positional, flag, value], monkeypatch, capsys, builders)
+            assert len(err) == 1 and f"argument {flag}:" in err[0], (flag, value, err)
+
+
+@pytest.mark.parametrize("name", sorted(SCRIPTS))
+def test_every_numeric_default_and_end_inside_the_interval_is_accepted(name):
+    module, _, positional = SCRIPTS[name]
+    parser = module.build_parser()
+    for flag, number in numeric_flags(parser):
+        default = parser.get_default(flag.lstrip("-").replace("-", "_"))
+        inside = [default] if default is not None else []
+        inside += [number.low] if number.interval[0] == "[" else []
+        inside += [number.high] if number.interval[-1] == "]" else []
+        for value in inside:
+            assert number(repr(number.kind(value))) == value, (flag, value)
+
+
+def test_the_continuous_seed_interval_ends_where_numpy_stops_taking_seeds():
+    import numpy as np
+
+    end = int(ppo_continuous_bae.Number(int, ppo_continuous_bae.SEED_RANGE).high)
+    np.random.seed(end - 1)
+    with pytest.raises(ValueError):
+        np.random.seed(end)
