@@ -22,6 +22,7 @@ import random
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 import types
 import warnings
@@ -419,6 +420,18 @@ def resolve_run(args):
             f"{args.env_id.replace('/', '-')}__{args.exp_name}__{args.method}__{args.seed}__{int(time.time())}"
         )
     return checkpoint
+
+
+def writable_run_folder(args):
+    """<run-dir>/<run name>, created; one error line where it cannot be created or written, before any env."""
+    run_path = os.path.join(args.run_dir, args.run_name)
+    try:
+        os.makedirs(run_path, exist_ok=True)
+        with tempfile.TemporaryFile(dir=run_path):
+            pass
+    except OSError as e:
+        usage_error(f"cannot write the run folder {run_path}: {e.strerror}")
+    return run_path
 
 
 def rng_states(device, aug_generator):
@@ -1054,6 +1067,7 @@ def main(argv=None):
     )
 
     checkpoint = resolve_run(args)
+    run_path = writable_run_folder(args)
     args.git_commit = git_commit()  # logged with the hyperparameters: one code version per comparison
     envs = make_vector_env(args.env_id, args.num_envs, args.gamma)
     obs_dim = int(np.prod(envs.single_observation_space.shape))
@@ -1078,7 +1092,6 @@ def main(argv=None):
     action_low, action_high = envs.single_action_space.low, envs.single_action_space.high
     recent_returns = deque(maxlen=RETURN_WINDOW)
 
-    run_path = os.path.join(args.run_dir, args.run_name)
     checkpoint_dir, last_checkpoint = os.path.join(run_path, "checkpoints"), None
     first_iteration, global_step = 1, 0
     if checkpoint is not None:

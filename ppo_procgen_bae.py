@@ -21,6 +21,7 @@ import random
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 import warnings
 from collections import deque
@@ -431,6 +432,18 @@ def resolve_run(args):
             f"{args.env_id.replace('/', '-')}__{args.exp_name}__{args.method}__{args.seed}__{int(time.time())}"
         )
     return checkpoint
+
+
+def writable_run_folder(args):
+    """<run-dir>/<run name>, created; one error line where it cannot be created or written, before any env."""
+    run_path = os.path.join(args.run_dir, args.run_name)
+    try:
+        os.makedirs(run_path, exist_ok=True)
+        with tempfile.TemporaryFile(dir=run_path):
+            pass
+    except OSError as e:
+        usage_error(f"cannot write the run folder {run_path}: {e.strerror}")
+    return run_path
 
 
 def rng_states(device, aug_generator):
@@ -992,6 +1005,7 @@ def main(argv=None):
     augment = augmentations.make(args.aug, "image")
 
     checkpoint = resolve_run(args)
+    run_path = writable_run_folder(args)
     args.git_commit = git_commit()  # logged with the hyperparameters: one code version per comparison
     first_iteration, global_step = (
         (1, 0) if checkpoint is None else (checkpoint["iteration"] + 1, checkpoint["global_step"])
@@ -1015,7 +1029,6 @@ def main(argv=None):
     dones_host = np.zeros((T, N), dtype=np.float32)
     recent_returns = deque(maxlen=RETURN_WINDOW)
 
-    run_path = os.path.join(args.run_dir, args.run_name)
     checkpoint_dir, last_checkpoint = os.path.join(run_path, "checkpoints"), None
     if checkpoint is not None:
         restore_training_state(checkpoint, agent, optimizer, reward_normalizer, aug_generator, recent_returns)

@@ -1,6 +1,7 @@
-"""Every numeric flag of both scripts and of scripts/evaluate.py declares its valid interval, and each bad value
-(out of the interval, at an open end, nan, the infinities, not a number, a fraction for an integer) gives one
-error line and exit status 2 before any environment is built or any file is read."""
+"""Bad input refused before anything is built. Every numeric flag of both scripts and of scripts/evaluate.py
+declares its valid interval, and each bad value (out of the interval, at an open end, nan, the infinities, not
+a number, a fraction for an integer) gives one error line and exit status 2 before any environment is built or
+any file is read; so does a run folder that cannot be written."""
 
 import math
 
@@ -67,3 +68,19 @@ def test_the_continuous_seed_interval_ends_where_numpy_stops_taking_seeds():
     np.random.seed(end - 1)
     with pytest.raises(ValueError):
         np.random.seed(end)
+
+
+@pytest.mark.parametrize("name", ["continuous", "procgen"])
+def test_a_run_folder_that_cannot_be_written_is_one_line_before_any_env(name, tmp_path, monkeypatch, capsys):
+    module, builders, _ = SCRIPTS[name]
+    a_file = tmp_path / "a_file"
+    a_file.touch()
+    err = usage_error_lines(module.main, ["--run-dir", str(a_file)], monkeypatch, capsys, builders)
+    assert len(err) == 1 and f"cannot write the run folder {a_file}/" in err[0] and "Not a directory" in err[0]
+
+    def refuse(*args, **kwargs):  # a folder this user may not write (root may write anywhere, so simulated)
+        raise PermissionError(13, "Permission denied")
+
+    monkeypatch.setattr(module.tempfile, "TemporaryFile", refuse)
+    err = usage_error_lines(module.main, ["--run-dir", str(tmp_path / "runs")], monkeypatch, capsys, builders)
+    assert len(err) == 1 and "cannot write the run folder" in err[0] and "Permission denied" in err[0]
