@@ -18,6 +18,7 @@ import importlib.util
 import io
 import os
 import pickle
+import pickletools
 import random
 import signal
 import subprocess
@@ -26,6 +27,7 @@ import tempfile
 import time
 import types
 import warnings
+import zipfile
 from collections import deque
 
 import gymnasium as gym
@@ -350,12 +352,36 @@ NUMPY_TYPES = [
 ]
 
 
+def names_a_callable(path):
+    """Whether the pickle of a file (torch's zip format, or a bare or legacy pickle), read as far as it parses,
+    names a callable to import: what a file that runs code on load must do."""
+    ops = set()
+    try:
+        if zipfile.is_zipfile(path):
+            with zipfile.ZipFile(path) as archive:
+                data = archive.read(next(n for n in archive.namelist() if n.endswith("data.pkl")))
+        else:
+            with open(path, "rb") as f:
+                data = f.read()
+        for op, _, _ in pickletools.genops(data):
+            ops.add(op.name)
+    except Exception:  # read up to where it stops parsing
+        pass
+    return bool({"GLOBAL", "STACK_GLOBAL", "INST", "OBJ"} & ops)
+
+
 def load_checkpoint(path):
+    """A checkpoint or model file, loaded without running code (weights_only); bad ones raise CheckpointError
+    with what the file is and what to pass instead."""
+    if os.path.isdir(path):
+        raise CheckpointError(f"{path} is a folder: pass a file in it, such as <run>/checkpoints/update_<N>.pt")
+    if not os.path.exists(path):
+        raise CheckpointError(f"{path}: no such file")
     try:
         with torch.serialization.safe_globals(NUMPY_TYPES):
-            return torch.load(path, map_location="cpu", weights_only=True)
+            saved = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as e:
-        if "Weights only load failed" in str(e):
+        if "Unsupported global" in str(e) or names_a_callable(path):
             raise CheckpointError(
                 f"{path} holds objects other than tensors, numpy arrays and plain containers: "
                 "refused, loading it could run code"
@@ -363,6 +389,9 @@ def load_checkpoint(path):
         raise CheckpointError(f"checkpoint {path} is truncated or corrupt ({type(e).__name__})") from None
     except Exception as e:
         raise CheckpointError(f"checkpoint {path} is truncated or corrupt ({type(e).__name__})") from None
+    if not isinstance(saved, dict) or not isinstance(saved.get("args"), dict) or "agent" not in saved:
+        raise CheckpointError(f"{path} is not a checkpoint or model of these scripts (no arguments and agent in it)")
+    return saved
 
 
 def argument_conflicts(saved, current):
@@ -384,6 +413,11 @@ def find_checkpoint(args):
     current = vars(args)
     if args.resume != "auto":
         checkpoint = load_checkpoint(args.resume)
+        if "iteration" not in checkpoint:
+            raise CheckpointError(
+                f"{args.resume} is a final model (--save-model), not a checkpoint: resume from "
+                "<run>/checkpoints/update_<N>.pt, or with --resume auto"
+            )
         conflicts = argument_conflicts(checkpoint["args"], current)
         if conflicts:
             raise CheckpointError(f"arguments conflict with checkpoint {args.resume}: {'; '.join(conflicts)}")

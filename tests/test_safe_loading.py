@@ -77,3 +77,45 @@ def test_every_committed_model_loads_safely():
     for path in models:
         saved = ppo_continuous_bae.load_checkpoint(path)
         assert {"args", "agent", "obs_rms"} <= set(saved) and saved["args"]["save_model"], path
+
+
+def bad_files(tmp_path):
+    """(path, what the one-line message must say) for files that are no checkpoint, none of them code."""
+    (tmp_path / "random.pt").write_bytes(np.random.default_rng(0).bytes(4096))
+    torch.save({"weight": torch.zeros(2)}, tmp_path / "state_dict.pt")
+    torch.save({"args": "--seed 1", "agent": {}}, tmp_path / "string_args.pt")
+    return [
+        (tmp_path / "random.pt", "is truncated or corrupt"),
+        (tmp_path / "state_dict.pt", "is not a checkpoint or model of these scripts"),
+        (tmp_path / "string_args.pt", "is not a checkpoint or model of these scripts"),
+        (tmp_path / "missing.pt", "missing.pt: no such file"),
+        (tmp_path, "is a folder: pass a file in it"),
+    ]
+
+
+@pytest.mark.parametrize("load", [ppo_continuous_bae.load_checkpoint, ppo_procgen_bae.load_checkpoint])
+def test_a_file_that_is_no_checkpoint_says_what_it_is_and_is_not_called_code(tmp_path, load):
+    for path, message in bad_files(tmp_path):
+        with pytest.raises(Exception) as error:
+            load(str(path))
+        assert error.type.__name__ == "CheckpointError" and message in str(error.value), (path, error.value)
+        assert "could run code" not in str(error.value)
+
+
+@pytest.mark.parametrize("module", [ppo_continuous_bae, ppo_procgen_bae])
+def test_resume_of_a_final_model_says_to_pass_a_checkpoint(module, monkeypatch, capsys):
+    from conftest import usage_error_lines
+
+    builders = [(module, "make_vector_env" if module is ppo_continuous_bae else "make_train_envs")]
+    err = usage_error_lines(module.main, ["--resume", os.path.join(OLD, "model.pt")], monkeypatch, capsys, builders)
+    assert len(err) == 1 and "is a final model (--save-model), not a checkpoint" in err[0], err
+
+
+def test_evaluate_on_a_run_folder_says_it_is_a_folder(tmp_path):
+    result = subprocess.run(
+        [sys.executable, os.path.join(ROOT, "scripts", "evaluate.py"), str(tmp_path)], capture_output=True, text=True
+    )
+    assert result.returncode == 2
+    assert result.stderr.strip().splitlines() == [
+        f"evaluate.py: error: {tmp_path} is a folder: pass a file in it, such as <run>/checkpoints/update_<N>.pt"
+    ]
