@@ -1,10 +1,15 @@
 """The golden test: at a fixed seed on the CPU, the scalars each method logs in its first 2 updates on a small
-config of each script equal the committed record (tests/data/golden_scalars.json) to 1e-6 relative. The
-continuous record was made by commit a0d3e4f, the code of the 2M sweep, so every run in docs/results/2M stays
-comparable with new ones; the Procgen record by commit 05294b7. A change that alters training must say so
-and record anew:
+config of each script equal the committed record (tests/data/golden_scalars.json) within RTOL relative or ATOL
+absolute. The continuous record was made by commit a0d3e4f, the code of the 2M sweep, on an Intel Xeon
+(AVX-512), so every run in docs/results/2M stays comparable with new ones; the Procgen record by commit
+5d9eb1f on an AMD EPYC (AVX2). A change that alters training must say so and record anew:
 
     python tests/test_golden.py --record [--code CHECKOUT] [--scripts continuous procgen]
+
+The tolerance is measured (scripts/golden_spread.py, docs/BENCHMARKS.md): other CPUs and pinned CPU dispatches
+(MKL's code path and reproducibility mode, oneDNN's ISA) use at most half of it, and every small real change
+tried (--clip-coef 0.21; --learning-rate, --vf-coef or --drac-coef 1% higher) exceeds it, for both scripts and
+all four methods. The absolute part is for values near zero, such as Procgen's explained variance early on.
 """
 
 import argparse
@@ -68,11 +73,12 @@ CONFIGS = {  # 2 updates each; Cartpole's first episode ends at step 1000
     ),
 }
 UNTIMED = {"charts/SPS"}  # everything else logged is a function of the seed
-RTOL, ATOL = 1e-6, 1e-9  # ATOL only for values that are zero or nearly so (a clip fraction, a KL)
+RTOL, ATOL = 5e-5, 2e-6
 
 
-def logged_scalars(script, flags, method, code=ROOT):
-    """{tag: [[step, value], ...]} of one short run of `script` from checkout `code`."""
+def logged_scalars(script, flags, method, code=ROOT, env=None):
+    """{tag: [[step, value], ...]} of one short run of `script` from checkout `code`, with extra environment
+    variables `env` (scripts/golden_spread.py pins the CPU dispatch with them)."""
     with tempfile.TemporaryDirectory() as run_dir:
         result = subprocess.run(
             [
@@ -90,7 +96,7 @@ def logged_scalars(script, flags, method, code=ROOT):
             ],
             capture_output=True,
             text=True,
-            env={**os.environ, "CUDA_VISIBLE_DEVICES": ""},
+            env={**os.environ, "CUDA_VISIBLE_DEVICES": "", **(env or {})},
         )
         assert result.returncode == 0, result.stderr[-3000:]
         scalars = read_scalars(os.path.join(run_dir, "golden"))
@@ -101,7 +107,8 @@ def logged_scalars(script, flags, method, code=ROOT):
 
 def differences(recorded, logged):
     """What differs between two {tag: [[step, value], ...]}, one line each (empty when they agree)."""
-    lines = [f"tags: recorded {sorted(recorded)}, logged {sorted(logged)}"] if recorded.keys() != logged.keys() else []
+    missing = sorted(recorded.keys() - logged.keys())  # a tag logged beyond the record is new, not a change
+    lines = [f"tags: recorded {sorted(recorded)}, logged {sorted(logged)}; missing {missing}"] if missing else []
     for tag in sorted(recorded.keys() & logged.keys()):
         old, new = recorded[tag], logged[tag]
         if [s for s, _ in old] != [s for s, _ in new]:
@@ -129,10 +136,14 @@ def test_logged_scalars_equal_the_golden_record(name, method):
 def test_the_comparison_sees_a_change_past_the_tolerance():
     record = {"losses/value_loss": [[64, 0.5], [128, 0.25]], "charts/episodic_return": [[100, 3.0]]}
     assert differences(record, json.loads(json.dumps(record))) == []
-    assert differences(record, {**record, "losses/value_loss": [[64, 0.5 * (1 + 5e-7)], [128, 0.25]]}) == []
-    changed = differences(record, {**record, "losses/value_loss": [[64, 0.5 * (1 + 2e-6)], [128, 0.25]]})
+    assert differences(record, {**record, "losses/value_loss": [[64, 0.5 * (1 + 4e-5)], [128, 0.25]]}) == []
+    changed = differences(record, {**record, "losses/value_loss": [[64, 0.5 * (1 + 6e-5)], [128, 0.25]]})
     assert len(changed) == 1 and changed[0].startswith("losses/value_loss at step 64")
     assert differences(record, {"losses/value_loss": record["losses/value_loss"]})[0].startswith("tags:")
+    assert differences(record, {**record, "charts/bae_value_gap": [[64, 0.1]]}) == []
+    near_zero = {"losses/explained_variance": [[64, 1e-4]]}
+    assert differences(near_zero, {"losses/explained_variance": [[64, 1e-4 + 1.5e-6]]}) == []
+    assert len(differences(near_zero, {"losses/explained_variance": [[64, 1e-4 + 3e-6]]})) == 1
     assert "steps" in differences(record, {**record, "charts/episodic_return": [[101, 3.0]]})[0]
 
 
