@@ -29,6 +29,32 @@ def usage_error_lines(main, flags, monkeypatch, capsys, env_builders):
     return capsys.readouterr().err.strip().splitlines()
 
 
+def same_table(regenerated, committed):
+    """Two lists of csv.DictReader rows agree: text equal, numbers to 1e-9 relative. The committed tables were
+    made on one CPU; float64 statistics made on another may differ in the last digits, never at 1e-9."""
+    import math
+
+    def number(text):
+        try:
+            return float(text)
+        except ValueError:
+            return None
+
+    if len(regenerated) != len(committed):
+        return False
+    for new, old in zip(regenerated, committed):
+        if new.keys() != old.keys():
+            return False
+        for key in old:
+            a, b = number(new[key]), number(old[key])
+            if a is None or b is None:
+                if new[key] != old[key]:
+                    return False
+            elif not (math.isclose(a, b, rel_tol=1e-9, abs_tol=1e-12) or (math.isnan(a) and math.isnan(b))):
+                return False
+    return True
+
+
 def video_frames(path):
     """The number of frames an MP4 decodes to (imageio-ffmpeg), and their size (width, height)."""
     import warnings

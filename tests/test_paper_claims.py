@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from conftest import ROOT
+from conftest import ROOT, same_table
 
 CLAIMS = os.path.join(ROOT, "scripts", "paper_claims.py")
 COLUMNS = ["env", "method", "seed", "final", "whole_run_mean", "value_loss_mean", "policy_loss_mean", "sps"]
@@ -137,4 +137,4 @@ def test_committed_claims_regenerate_from_the_committed_seeds(tmp_path):
     result = subprocess.run([sys.executable, CLAIMS, str(tmp_path)], capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
     with open(os.path.join(committed, "claims.csv")) as expected, open(tmp_path / "claims.csv") as regenerated:
-        assert list(csv.DictReader(regenerated)) == list(csv.DictReader(expected))
+        assert same_table(list(csv.DictReader(regenerated)), list(csv.DictReader(expected)))

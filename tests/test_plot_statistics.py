@@ -105,3 +105,13 @@ def test_the_reader_equals_tensorboards_on_committed_runs():
     names = ["HalfCheetahBulletEnv-v0__gae__3", "dm_control-cartpole-three_poles-v0__rad__1"]  # resumed, not resumed
     for name in names:
         assert read_scalars(os.path.join(runs, name), wall_time=True) == accumulator_scalars(os.path.join(runs, name))
+
+
+def test_same_table_allows_the_last_digits_and_nothing_more():
+    from conftest import same_table
+
+    old = [{"env": "a", "iqm": "2264.594212086995", "p": "", "n": "nan"}]
+    assert same_table([{"env": "a", "iqm": "2264.5942120869953", "p": "", "n": "nan"}], old)
+    assert not same_table([{"env": "a", "iqm": "2264.5942", "p": "", "n": "nan"}], old)
+    assert not same_table([{"env": "b", "iqm": "2264.594212086995", "p": "", "n": "nan"}], old)
+    assert not same_table(old + old, old)

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from torch.utils.tensorboard import SummaryWriter
 
-from conftest import ROOT
+from conftest import ROOT, same_table
 
 SWEEP = os.path.join(ROOT, "scripts", "sweep.sh")
 
@@ -411,7 +411,7 @@ def test_committed_results_regenerate_from_the_committed_logs(tmp_path, runs, ta
     assert result.returncode == 0, result.stderr
     for name in ("results.csv", "comparison.csv", "seeds.csv"):
         with open(os.path.join(docs, tables, name)) as committed, open(tmp_path / name) as regenerated:
-            assert list(csv.DictReader(regenerated)) == list(csv.DictReader(committed)), name
+            assert same_table(list(csv.DictReader(regenerated)), list(csv.DictReader(committed))), name
 
 
 def test_paper_budget_blocks_run_in_order_on_the_frozen_code_and_unknown_blocks_are_refused(tmp_path):
