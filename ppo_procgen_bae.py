@@ -420,8 +420,8 @@ def argument_conflicts(saved, current):
 
 
 def find_checkpoint(args):
-    """The checkpoint to resume: --resume PATH, or for 'auto' the newest valid one under
-    --run-dir (of --run-name if given) whose arguments match; None when there is none."""
+    """The checkpoint to resume and its path: --resume PATH, or for 'auto' the newest valid one under
+    --run-dir (of --run-name if given) whose arguments match; (None, None) when there is none."""
     current = vars(args)
     if args.resume != "auto":
         checkpoint = load_checkpoint(args.resume)
@@ -433,7 +433,7 @@ def find_checkpoint(args):
         conflicts = argument_conflicts(checkpoint["args"], current)
         if conflicts:
             raise CheckpointError(f"arguments conflict with checkpoint {args.resume}: {'; '.join(conflicts)}")
-        return checkpoint
+        return checkpoint, args.resume
     pattern = os.path.join(args.run_dir, args.run_name or "*", "checkpoints", "update_*.pt")
     for path in sorted(glob.glob(pattern), key=os.path.getmtime, reverse=True):
         try:
@@ -442,20 +442,26 @@ def find_checkpoint(args):
             print(f"{e}; trying an older one", file=sys.stderr)
             continue
         if not argument_conflicts(checkpoint["args"], current):
-            return checkpoint
-    return None
+            return checkpoint, path
+    return None, None
 
 
 def resolve_run(args):
-    """The checkpoint to resume (None for a new run) and the run's name; bad input exits with one line."""
+    """The checkpoint to resume (None for a new run); sets the run folder, --run-dir/--run-name where named, else
+    the checkpoint's own, never the folder its arguments name (a copied or renamed run writes where it now is).
+    Bad input exits with one line."""
     checkpoint = None
     if args.resume is not None:
         try:
-            checkpoint = find_checkpoint(args)
+            checkpoint, path = find_checkpoint(args)
         except CheckpointError as e:
             usage_error(str(e))
+        if checkpoint is not None and args.run_name is None:
+            checkpoints_dir = os.path.dirname(os.path.abspath(path))
+            if os.path.basename(checkpoints_dir) != "checkpoints":
+                usage_error(f"{path} is not in a run's checkpoints folder: name the run to continue with --run-name")
+            args.run_dir, args.run_name = os.path.split(os.path.dirname(checkpoints_dir))
         if checkpoint is not None:
-            args.run_name = checkpoint["args"]["run_name"]
             if checkpoint["iteration"] > args.num_iterations:
                 usage_error(
                     f"the checkpoint is after update {checkpoint['iteration']}, past --total-timesteps "

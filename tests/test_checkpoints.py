@@ -4,6 +4,7 @@ import argparse
 import copy
 import glob
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -490,3 +491,36 @@ def test_procgen_sigterm_resume_save_model_and_evaluate(tmp_path):
     )
     assert uniform.returncode == 0, uniform.stderr
     assert uniform.stdout.count("over 2 episodes (uniformly random actions)") == 2
+
+
+def folder_digest(folder):
+    """{relative path: bytes} of every file under folder."""
+    return {
+        os.path.relpath(os.path.join(root, name), folder): open(os.path.join(root, name), "rb").read()
+        for root, _, names in os.walk(folder)
+        for name in names
+    }
+
+
+def test_a_copied_or_renamed_run_resumes_into_its_own_folder_and_leaves_the_original_untouched(tmp_path):
+    flags = ["--no-anneal-lr"]
+    subprocess.run(command(tmp_path, 64 * 2, *flags), check=True, capture_output=True)
+    original = tmp_path / "run"
+    before = folder_digest(original)
+    ways = {  # copies of the original beside it, resumed (the renamed one alone under its --run-dir, for 'auto')
+        "copy": ["--resume", "auto", "--run-name", "copy"],  # --resume auto in the folder named
+        "path": ["--resume", "checkpoints/update_000002.pt"],  # a checkpoint path, no --run-name: its own folder
+        "renamed": ["--resume", "auto"],  # --resume auto, no --run-name: the folder the checkpoint is in
+    }
+    for name, resume in ways.items():
+        run_dir = tmp_path / "alone" if name == "renamed" else tmp_path
+        shutil.copytree(original, run_dir / name)
+        if name == "path":
+            resume = ["--resume", str(run_dir / name / resume[1])]
+        cmd = command(run_dir, 64 * 4, *flags)
+        cmd = [arg for i, arg in enumerate(cmd) if "--run-name" not in cmd[max(i - 1, 0) : i + 1]] + resume
+        resumed = subprocess.run(cmd, capture_output=True, text=True)
+        assert resumed.returncode == 0, resumed.stderr
+        assert f"resuming {run_dir / name} after update 2" in resumed.stdout, resumed.stdout
+        assert [s for s, _ in read_scalars(str(run_dir / name))["losses/value_loss"]] == [64, 128, 192, 256]
+        assert folder_digest(original) == before, name
