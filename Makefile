@@ -14,7 +14,8 @@ $(VENV)/.installed: requirements.txt
 
 setup: $(VENV)/.installed
 
-# BAE-PPO on DeepMind Control Cartpole Three Poles, 200K steps (a few minutes on 2 CPU cores).
+# BAE-PPO on DeepMind Control Cartpole Three Poles: --total-timesteps 200000 runs 97 whole rollouts of 2048,
+# 198,656 steps (a few minutes on 2 CPU cores).
 train: setup
 	$(PY) ppo_continuous_bae.py --env-id dm_control/cartpole-three_poles-v0 --method bae --total-timesteps 200000
 

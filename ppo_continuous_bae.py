@@ -37,6 +37,10 @@ import torch.nn as nn
 from torch.distributions import Normal
 from torch.utils.tensorboard import SummaryWriter
 
+with warnings.catch_warnings():  # torch.compile imports it; its ScriptModules print 14 deprecation warnings
+    warnings.simplefilter("ignore", DeprecationWarning)
+    import torch.utils.mkldnn  # noqa: F401
+
 import augmentations
 from advantage import bae, bae_diagnostics, gae
 
@@ -56,6 +60,13 @@ class OneLineErrorParser(argparse.ArgumentParser):
 
     def error(self, message):
         self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
+class DefaultsOnceFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """--help with each flag's default, once: a flag whose default is None states its own in its help."""
+
+    def _get_help_string(self, action):
+        return action.help if action.default is None else super()._get_help_string(action)
 
 
 class Number:
@@ -89,7 +100,7 @@ def build_parser():
     p = OneLineErrorParser(
         prog=PROG,
         description=__doc__.splitlines()[0],
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=DefaultsOnceFormatter,
     )
     p.add_argument(
         "--env-id",

@@ -73,6 +73,13 @@ class OneLineErrorParser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
 
 
+class DefaultsOnceFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """--help with each flag's default, once: a flag whose default is None states its own in its help."""
+
+    def _get_help_string(self, action):
+        return action.help if action.default is None else super()._get_help_string(action)
+
+
 class Number:
     """An argparse type: an int or a float inside an interval such as "[1, inf)" or "(0, 1]"; nan and the
     infinities never are (an open end at inf means: any finite value)."""
@@ -104,7 +111,7 @@ def build_parser():
     p = OneLineErrorParser(
         prog=PROG,
         description=__doc__.splitlines()[0],
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=DefaultsOnceFormatter,
     )
     p.add_argument("--env-id", default="starpilot", help=f"Procgen game: {', '.join(GAMES)}")
     p.add_argument("--distribution-mode", default="easy", choices=MODES, help="Procgen difficulty")

@@ -31,3 +31,5 @@ def test_help(script):
             assert result.stdout.startswith(f.read().splitlines()[1].removeprefix("# "))
     else:
         assert result.stdout.startswith("usage: ")
+        flat = " ".join(result.stdout.split())  # argparse wraps help lines
+        assert "(default: None)" not in flat, "a default printed twice, or printed as None"
