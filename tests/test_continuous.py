@@ -376,3 +376,12 @@ def test_help_lists_methods_and_augmentations():
     assert result.returncode == 0
     for word in ["--method", "{gae,bae,rad,drac}", "amplitude_scale", "gaussian_noise", "--bae-value-target"]:
         assert word in result.stdout
+
+
+def test_the_import_torch_compile_makes_prints_no_deprecation_warnings():
+    # torch.compile imports torch.utils.mkldnn, whose ScriptModules warned 14 lines at the start of every run.
+    code = "import ppo_continuous_bae, torch.fx.experimental.optimization"
+    result = subprocess.run(
+        [sys.executable, "-W", "always::DeprecationWarning", "-c", code], cwd=ROOT, capture_output=True, text=True
+    )
+    assert result.returncode == 0 and "script_method" not in result.stderr, result.stderr
