@@ -345,11 +345,20 @@ def git_commit():
         return None
 
 
-def save_atomically(obj, path):
-    """Write to a temporary file, then rename: a kill never leaves a half-written file."""
+def save_atomically(obj, path, on_failure=""):
+    """Write to a temporary file, then rename: a kill never leaves a half-written file. A write that fails (a
+    full disk) removes the temporary file and exits with one line, ending with on_failure."""
+    data = io.BytesIO()
+    torch.save(obj, data)  # in memory first: torch's file writer reports a full disk as an iostream error
     tmp = f"{path}.tmp"
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data.getbuffer())
+        os.replace(tmp, path)
+    except OSError as e:
+        with contextlib.suppress(OSError):
+            os.remove(tmp)
+        raise SystemExit(f"{PROG}: error: could not write {path}: {e.strerror}{on_failure}") from None
 
 
 # Besides tensors and plain containers, checkpoints and models hold numpy arrays and scalars (normalisation
@@ -478,8 +487,9 @@ def writable_run_folder(args):
     run_path = os.path.join(args.run_dir, args.run_name)
     try:
         os.makedirs(run_path, exist_ok=True)
-        with tempfile.TemporaryFile(dir=run_path):
-            pass
+        with tempfile.TemporaryFile(dir=run_path) as f:  # room for the first logs, or a full disk now
+            f.write(bytes(1 << 16))
+            f.flush()
     except OSError as e:
         usage_error(f"cannot write the run folder {run_path}: {e.strerror}")
     return run_path
@@ -524,7 +534,8 @@ def write_checkpoint(checkpoint_dir, iteration, state, writer):
     os.makedirs(checkpoint_dir, exist_ok=True)
     writer.flush()
     path = os.path.join(checkpoint_dir, f"update_{iteration:06d}.pt")
-    save_atomically(state, path)
+    previous = sorted(glob.glob(os.path.join(checkpoint_dir, "update_*.pt")))
+    save_atomically(state, path, f"; the last good checkpoint is {previous[-1] if previous else 'none'}")
     for old in sorted(glob.glob(os.path.join(checkpoint_dir, "update_*.pt")))[:-2]:
         os.remove(old)
     return path

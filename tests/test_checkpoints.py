@@ -2,6 +2,7 @@
 
 import argparse
 import copy
+import errno
 import glob
 import os
 import shutil
@@ -524,3 +525,55 @@ def test_a_copied_or_renamed_run_resumes_into_its_own_folder_and_leaves_the_orig
         assert f"resuming {run_dir / name} after update 2" in resumed.stdout, resumed.stdout
         assert [s for s, _ in read_scalars(str(run_dir / name))["losses/value_loss"]] == [64, 128, 192, 256]
         assert folder_digest(original) == before, name
+
+
+@pytest.mark.parametrize(
+    "module,flags", [(ppo_continuous_bae, [*ENV, *TINY, "--no-compile"]), (ppo_procgen_bae, PROCGEN_TINY)]
+)
+def test_a_full_disk_mid_checkpoint_is_one_line_and_leaves_the_last_good_checkpoint(
+    tmp_path, monkeypatch, module, flags
+):
+    """The disk fills while update 3's checkpoint is written (simulated: the write stores part, then ENOSPC, as
+    on a 1 MB tmpfs): one line naming the file and the last good checkpoint, no .tmp left, update 2 loads."""
+    real_open = open
+
+    class FullDisk:
+        def __init__(self, path, mode):
+            self.file = real_open(path, mode)
+
+        def write(self, data):
+            self.file.write(bytes(data)[:1000])
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            self.file.close()
+
+    def open_filling_at_update_3(path, mode="r", *args, **kwargs):
+        if str(path).endswith("update_000003.pt.tmp"):
+            return FullDisk(path, mode)
+        return real_open(path, mode, *args, **kwargs)
+
+    monkeypatch.setattr(module, "open", open_filling_at_update_3, raising=False)
+    batch = 64 if module is ppo_continuous_bae else 128
+    run = [
+        "--total-timesteps",
+        str(4 * batch),
+        "--checkpoint-every",
+        "1",
+        "--run-dir",
+        str(tmp_path),
+        "--run-name",
+        "r",
+    ]
+    with pytest.raises(SystemExit) as stop:
+        module.main([*flags, *run])
+    folder = tmp_path / "r" / "checkpoints"
+    assert str(stop.value.code).splitlines() == [
+        f"{module.PROG}: error: could not write {folder / 'update_000003.pt'}: No space left on device; "
+        f"the last good checkpoint is {folder / 'update_000002.pt'}"
+    ]
+    assert sorted(os.listdir(folder)) == ["update_000001.pt", "update_000002.pt"]
+    assert module.load_checkpoint(str(folder / "update_000002.pt"))["iteration"] == 2

@@ -1,8 +1,9 @@
 """Bad input refused before anything is built. Every numeric flag of both scripts and of scripts/evaluate.py
 declares its valid interval, and each bad value (out of the interval, at an open end, nan, the infinities, not
 a number, a fraction for an integer) gives one error line and exit status 2 before any environment is built or
-any file is read; so does a run folder that cannot be written."""
+any file is read; so does a run folder that cannot be written (or a full disk)."""
 
+import errno
 import math
 
 import evaluate
@@ -78,9 +79,12 @@ def test_a_run_folder_that_cannot_be_written_is_one_line_before_any_env(name, tm
     err = usage_error_lines(module.main, ["--run-dir", str(a_file)], monkeypatch, capsys, builders)
     assert len(err) == 1 and f"cannot write the run folder {a_file}/" in err[0] and "Not a directory" in err[0]
 
-    def refuse(*args, **kwargs):  # a folder this user may not write (root may write anywhere, so simulated)
-        raise PermissionError(13, "Permission denied")
+    # Simulated: a folder this user may not write (root may write anywhere), and a disk already full.
+    for error in (PermissionError(errno.EACCES, "Permission denied"), OSError(errno.ENOSPC, "No space left on device")):
 
-    monkeypatch.setattr(module.tempfile, "TemporaryFile", refuse)
-    err = usage_error_lines(module.main, ["--run-dir", str(tmp_path / "runs")], monkeypatch, capsys, builders)
-    assert len(err) == 1 and "cannot write the run folder" in err[0] and "Permission denied" in err[0]
+        def refuse(*args, error=error, **kwargs):
+            raise error
+
+        monkeypatch.setattr(module.tempfile, "TemporaryFile", refuse)
+        err = usage_error_lines(module.main, ["--run-dir", str(tmp_path / "runs")], monkeypatch, capsys, builders)
+        assert len(err) == 1 and "cannot write the run folder" in err[0] and error.strerror in err[0], err
