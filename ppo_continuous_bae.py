@@ -271,6 +271,12 @@ def parse_args(argv=None):
 
     if args.track and importlib.util.find_spec("wandb") is None:
         p.error("--track needs Weights & Biases, which is not installed: pip install wandb")
+    if args.capture_video:
+        os.environ.setdefault("MUJOCO_GL", "egl")  # headless DeepMind Control frames; read when dm_control loads
+    register_envs()
+    if args.env_id not in gym.registry:
+        close = difflib.get_close_matches(args.env_id, list(gym.registry), n=3)
+        p.error(f"unknown environment id '{args.env_id}'" + (f"; did you mean {' or '.join(close)}?" if close else ""))
 
     args.batch_size = args.num_envs * args.num_steps
     if args.batch_size % args.num_minibatches:
@@ -1109,14 +1115,6 @@ def video_policy(agent, envs, seed, iteration):
 
 def main(argv=None):
     args = parse_args(argv)
-    if args.capture_video:
-        os.environ.setdefault("MUJOCO_GL", "egl")  # headless DeepMind Control frames; read when dm_control loads
-    register_envs()
-    if args.env_id not in gym.registry:
-        close = difflib.get_close_matches(args.env_id, list(gym.registry), n=3)
-        usage_error(
-            f"unknown environment id '{args.env_id}'" + (f"; did you mean {' or '.join(close)}?" if close else "")
-        )
     random.seed(args.seed)
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)

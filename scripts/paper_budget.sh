@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The paper's grid at its budget, block by block, in two lanes of one run at a time (scripts/sweep.sh).
 #
-#   scripts/paper_budget.sh [--dry-run] [--code DIR] RUN_DIR [BLOCK ...]
+#   scripts/paper_budget.sh [--dry-run] [--no-check] [--code DIR] RUN_DIR [BLOCK ...]
 #
 # Blocks (default: all, in this order; seed-major inside each):
 #   1  Procgen starpilot, gae and bae, seed 1, 1M steps (64 envs x 256 steps, --bf16): this checkout's code
@@ -21,15 +21,17 @@
 # run 2M steps with the training scripts of --code DIR (default this checkout): keep one frozen
 # commit for the whole comparison (each run logs it) and RUN_DIR outside the checkout. Started
 # again with the same RUN_DIR it skips finished runs and resumes the others from their checkpoints.
-# Continuous runs save their final model (--save-model). --dry-run prints the commands.
+# Continuous runs save their final model (--save-model). --dry-run prints the commands; --no-check
+# spares each sweep.sh call its check of the runs' flags (about 3 s each).
 set -euo pipefail
 
 usage() { awk 'NR > 1 && !/^#/ { exit } NR > 1 { sub(/^# ?/, ""); print }' "$0"; }  # the comment above
 die() { echo "paper_budget.sh: error: $*" >&2; exit 2; }
-dry_run=(); code=$(cd "$(dirname "$0")/.." && pwd)
+dry_run=(); no_check=(); code=$(cd "$(dirname "$0")/.." && pwd)
 while [ $# -gt 0 ]; do
   case "$1" in
     --dry-run) dry_run=(--dry-run); shift ;;
+    --no-check) no_check=(--no-check); shift ;;
     --code) code=${2:?--code needs a value}; shift 2 ;;
     -h|--help) usage; exit 0 ;;
     *) break ;;
@@ -44,7 +46,7 @@ for block in "${blocks[@]}"; do  # all checked before any runs
   [ "$known" = 1 ] || die "unknown block '$block' (choose from ${all_blocks[*]})"
 done
 sweep="$(cd "$(dirname "$0")" && pwd)/sweep.sh"
-common=(--jobs 1 --cpus 1 --run-dir "$run_dir" "${dry_run[@]}")
+common=(--jobs 1 --cpus 1 --run-dir "$run_dir" "${dry_run[@]}" "${no_check[@]}")
 frozen=(--code "$code" --total-timesteps 2000000 "${common[@]}")
 cheetah=(paper-pybullet --envs HalfCheetahBulletEnv-v0)
 quadruped=(paper-dmc --envs dm_control/quadruped-run-v0)

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Run a grid of methods x environments x seeds, locally or as a Slurm job array.
 #
-#   scripts/sweep.sh PRESET [--jobs N] [--dry-run] [--seeds S] [--total-timesteps T] [--envs A,B]
+#   scripts/sweep.sh PRESET [--jobs N] [--dry-run] [--no-check] [--seeds S] [--total-timesteps T] [--envs A,B]
 #                    [--methods M,N] [--label L] [--code DIR] [--run-dir DIR] [--cpus C]
 #                    [--slurm [--gpus G] [--time HH:MM:SS] [--partition P] [--max-running K]
 #                             [--signal SECONDS] [--no-requeue]] [-- extra flags]
@@ -20,10 +20,12 @@
 # --slurm writes <run-dir>/sweep.slurm, one array task per run with --cpus CPUs and threads (default
 # 1), at most --max-running at once, and submits it (with --dry-run: prints it). --signal seconds
 # (default 120) before --time (default 48:00:00) a task's run checkpoints and exits, and the task
-# requeues itself to resume it, unless --no-requeue.
+# requeues itself to resume it, unless --no-requeue. Before anything runs, is printed or submitted,
+# a run listed twice is refused, and so is a bad environment id or flag, found by each environment's
+# flags through its script's own checks (about 3 s of imports; --no-check skips it).
 set -euo pipefail
 
-usage() { sed -n '2,23p' "$0" | sed 's/^# \{0,1\}//'; }
+usage() { awk 'NR > 1 && !/^#/ { exit } NR > 1 { sub(/^# ?/, ""); print }' "$0"; }  # the comment above
 die() { echo "sweep.sh: error: $*" >&2; exit 2; }
 
 root=$(cd "$(dirname "$0")/.." && pwd)
@@ -31,12 +33,13 @@ root=$(cd "$(dirname "$0")/.." && pwd)
 case "$1" in -h|--help) usage; exit 0 ;; esac
 preset=$1; shift
 
-jobs=$(nproc); dry_run=0; slurm=0; seeds=""; total=""; run_dir=""; only_envs=""; only_methods=""; extra=()
+jobs=$(nproc); dry_run=0; check=1; slurm=0; seeds=""; total=""; run_dir=""; only_envs=""; only_methods=""; extra=()
 cpus=""; gpus=""; time_limit=""; partition=""; label=""; code=$root; max_running=""; signal_s=""; requeue=""
 while [ $# -gt 0 ]; do
   case "$1" in
     --jobs) jobs=${2:?--jobs needs a value}; shift 2 ;;
     --dry-run) dry_run=1; shift ;;
+    --no-check) check=0; shift ;;
     --slurm) slurm=1; shift ;;
     --seeds) seeds=${2:?--seeds needs a value}; shift 2 ;;
     --total-timesteps) total=${2:?--total-timesteps needs a value}; shift 2 ;;
@@ -127,6 +130,30 @@ for env in "${envs[@]}"; do
     done
   done
 done
+
+# No run twice; each environment's flags through its script's parse_args (environment id, value ranges, the
+# extra flags), one error line for the first bad one. Scripts without build_parser (older --code) go unchecked.
+listed=" "
+for name in "${names[@]}"; do
+  [[ "$listed" == *" $name "* ]] && die "the run $name is listed twice (a repeated method or seed)"
+  listed+="$name "
+done
+checker=python3; [ -x "$code/.venv/bin/python" ] && checker=$code/.venv/bin/python
+[ "$check" = 0 ] || "$checker" - "$code" "$script" "${envs[@]}" -- --total-timesteps "$total" "${preset_flags[@]}" "${extra[@]}" <<'EOF' \
+  || exit 2
+import importlib, sys
+
+code, script, rest = sys.argv[1], sys.argv[2], sys.argv[3:]
+envs, flags = rest[: rest.index("--")], rest[rest.index("--") + 1 :]
+sys.path.insert(0, code)
+try:
+    module = importlib.import_module(script[: -len(".py")])
+except ImportError as e:
+    sys.exit(print(f"sweep.sh: note: the runs' flags are not checked ({e})", file=sys.stderr))
+if hasattr(module, "build_parser"):
+    for env in envs:
+        module.parse_args(["--env-id", env, *flags])
+EOF
 
 slurm_job() {
   echo "#!/usr/bin/env bash"

@@ -16,8 +16,10 @@ from conftest import ROOT, same_table
 SWEEP = os.path.join(ROOT, "scripts", "sweep.sh")
 
 
-def sweep(*args, **kwargs):
-    return subprocess.run(["bash", SWEEP, *args], capture_output=True, text=True, cwd=ROOT, **kwargs)
+def sweep(*args, check=False, **kwargs):
+    """sweep.sh's result; without check, --no-check spares each call the ~3 s its flag check imports."""
+    flags = [*args[:1], *([] if check else ["--no-check"]), *args[1:]]
+    return subprocess.run(["bash", SWEEP, *flags], capture_output=True, text=True, cwd=ROOT, **kwargs)
 
 
 @pytest.mark.parametrize(
@@ -420,7 +422,7 @@ def test_paper_budget_blocks_run_in_order_on_the_frozen_code_and_unknown_blocks_
     frozen.mkdir()
     (frozen / "ppo_continuous_bae.py").touch()
     result = subprocess.run(
-        ["bash", script, "--dry-run", "--code", str(frozen), str(tmp_path), "1", "2", "6", "8", "9"],
+        ["bash", script, "--dry-run", "--no-check", "--code", str(frozen), str(tmp_path), "1", "2", "6", "8", "9"],
         capture_output=True,
         text=True,
     )
@@ -459,7 +461,7 @@ def test_paper_budget_blocks_run_in_order_on_the_frozen_code_and_unknown_blocks_
     assert all(f"--run-dir {tmp_path} " in line for line in lines)
     assert (
         len(
-            subprocess.run(["bash", script, "--dry-run", str(tmp_path)], capture_output=True, text=True)
+            subprocess.run(["bash", script, "--dry-run", "--no-check", str(tmp_path)], capture_output=True, text=True)
             .stdout.strip()
             .splitlines()
         )
@@ -559,7 +561,7 @@ def test_two_sweeps_on_one_run_folder_run_each_run_once(tmp_path):
     fake.chmod(0o755)
     env = {**os.environ, "PYTHON": str(fake), "FAKE_CALLS": str(tmp_path / "calls")}
     run_dir = tmp_path / "runs"
-    command = ["bash", SWEEP, "smoke", "--jobs", "4", "--run-dir", str(run_dir)]
+    command = ["bash", SWEEP, "smoke", "--no-check", "--jobs", "4", "--run-dir", str(run_dir)]
     first = subprocess.Popen(command, stdout=subprocess.PIPE, text=True, cwd=ROOT, env=env)
     while not (tmp_path / "calls").exists() or len((tmp_path / "calls").read_text().splitlines()) < 4:
         assert first.poll() is None
@@ -605,3 +607,22 @@ def test_results_md_quotes_the_committed_per_task_table():
     end = next(i for i in range(start, len(lines)) if not lines[i].startswith("|"))
     with open(os.path.join(ROOT, "docs", "RESULTS.md")) as f:
         assert "\n".join(lines[start:end]) in f.read()
+
+
+@pytest.mark.parametrize(
+    "args,message",
+    [
+        (["paper-dmc", "--envs", "NoSuchEnv-v0"], "unknown environment id 'NoSuchEnv-v0'"),
+        (["paper-procgen", "--envs", "dm_control/quadruped-run-v0"], "unknown Procgen game"),
+        (["paper-dmc", "--seeds", "1", "--", "--bogus"], "unrecognized arguments: --bogus"),
+        (["paper-dmc", "--seeds", "1", "--", "--clip-coef", "-1"], "argument --clip-coef: must be in (0, inf)"),
+        (["paper-dmc", "--methods", "gae,gae", "--seeds", "1"], "is listed twice"),
+        (["paper-dmc", "--seeds", "1,1", "--methods", "bae"], "is listed twice"),
+    ],
+)
+def test_bad_runs_are_refused_in_one_line_before_the_dry_run_prints_or_anything_runs(args, message, tmp_path):
+    for mode in (["--dry-run"], ["--run-dir", str(tmp_path / "runs")]):
+        result = sweep(*args[:1], *mode, *args[1:], check=True)
+        assert result.returncode == 2 and result.stdout == "", (mode, result.stdout)
+        assert len(result.stderr.strip().splitlines()) == 1 and message in result.stderr, (mode, result.stderr)
+    assert not (tmp_path / "runs").exists()
