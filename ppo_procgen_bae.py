@@ -491,8 +491,10 @@ def resolve_run(args):
 
 
 def writable_run_folder(args):
-    """<run-dir>/<run name>, created; one error line where it cannot be created or written, before any env."""
+    """<run-dir>/<run name>; one error line where it cannot be created or written, checked before any env is
+    built (and removed again if new: a run refused later leaves nothing)."""
     run_path = os.path.join(args.run_dir, args.run_name)
+    new = not os.path.exists(run_path)
     try:
         os.makedirs(run_path, exist_ok=True)
         with tempfile.TemporaryFile(dir=run_path) as f:  # room for the first logs, or a full disk now
@@ -500,6 +502,8 @@ def writable_run_folder(args):
             f.flush()
     except OSError as e:
         usage_error(f"cannot write the run folder {run_path}: {e.strerror}")
+    if new:
+        os.rmdir(run_path)
     return run_path
 
 
