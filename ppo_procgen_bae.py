@@ -244,7 +244,7 @@ def build_parser():
         "--resume",
         default=None,
         help="'auto': continue the newest valid checkpoint of a run with the same arguments "
-        "(start afresh if none); or a checkpoint path",
+        "(start afresh if none, refused if the --run-name folder holds conflicting ones); or a checkpoint path",
     )
     p.add_argument(
         "--save-model",
@@ -451,14 +451,18 @@ def find_checkpoint(args):
             raise CheckpointError(f"arguments conflict with checkpoint {args.resume}: {'; '.join(conflicts)}")
         return checkpoint, args.resume
     pattern = os.path.join(args.run_dir, args.run_name or "*", "checkpoints", "update_*.pt")
+    conflicts = None
     for path in sorted(glob.glob(pattern), key=os.path.getmtime, reverse=True):
         try:
             checkpoint = load_checkpoint(path)
         except CheckpointError as e:
             print(f"{e}; trying an older one", file=sys.stderr)
             continue
+        conflicts = conflicts or argument_conflicts(checkpoint["args"], current)
         if not argument_conflicts(checkpoint["args"], current):
             return checkpoint, path
+    if args.run_name is not None and conflicts:  # the named run exists: never start another run in its folder
+        raise CheckpointError(f"arguments conflict with run {args.run_name}'s checkpoints: {'; '.join(conflicts)}")
     return None, None
 
 

@@ -115,3 +115,22 @@ def test_same_table_allows_the_last_digits_and_nothing_more():
     assert not same_table([{"env": "a", "iqm": "2264.5942", "p": "", "n": "nan"}], old)
     assert not same_table([{"env": "b", "iqm": "2264.594212086995", "p": "", "n": "nan"}], old)
     assert not same_table(old + old, old)
+
+
+def test_bae_diagnostics_summarise_each_tag_over_the_whole_run_and_its_ends():
+    from bae_diagnostics import run_summary
+
+    distance = [0.1 * (i + 1) for i in range(20)]  # 20 updates: the first and last 10% are 2 updates each
+    scalars = {f"charts/bae_{name}": [(i, 0.5) for i in range(20)] for name in ("value_gap", "advantage_correlation")}
+    scalars["charts/bae_advantage_distance"] = list(enumerate(distance))
+    scalars["charts/bae_advantage_sign_flips"] = [(i, 0.1 if i % 2 else 0.3) for i in range(20)]
+    scalars["losses/value_loss"] = [(i, 0.02) for i in range(20)]
+    summary = run_summary(scalars)
+    assert summary["updates"] == 20 and summary["value_gap"] == pytest.approx(0.5)
+    assert summary["advantage_distance"] == pytest.approx(1.05) and summary["advantage_sign_flips"] == pytest.approx(
+        0.2
+    )
+    assert summary["distance_first_10pct"] == pytest.approx(0.15) and summary["distance_last_10pct"] == pytest.approx(
+        1.95
+    )
+    assert summary["value_error"] == pytest.approx(0.2)
