@@ -12,9 +12,11 @@
 # every method's seed before the next seed, so that a partial sweep stays balanced. Each run is
 # named <env>__<method>__<seed> (<env>__<method>-<L>__<seed> with --label L, for a variant set by
 # the extra flags) under --run-dir (default runs/PRESET), logs to <run-dir>/logs/<name>.log
-# (appending when resumed) and is marked <run-dir>/logs/<name>.done when it finishes, so a stopped
-# sweep started again skips finished runs and resumes the others from their checkpoints
-# (--resume auto); a run that another local sweep is running (it holds <name>.lock) is skipped.
+# (appending when resumed) and is marked <run-dir>/logs/<name>.done (holding its --total-timesteps)
+# when it finishes, so a stopped sweep started again skips finished runs and resumes the others from
+# their checkpoints (--resume auto), and one started with a larger --total-timesteps continues the
+# finished runs to it (where the script allows: without --anneal-lr); a run that another local sweep
+# is running (it holds <name>.lock) is skipped.
 # --code DIR runs the training scripts of another checkout (a frozen commit).
 # Locally --jobs runs at a time (default: the cores), each with cores / jobs torch threads, or --cpus.
 # --slurm writes <run-dir>/sweep.slurm, one array task per run with --cpus CPUs and threads (default
@@ -177,7 +179,7 @@ slurm_job() {
 set -uo pipefail
 EOF
   echo "export OMP_NUM_THREADS=$threads MKL_NUM_THREADS=$threads"
-  echo "requeue=${requeue:-1}"
+  echo "requeue=${requeue:-1} total=$total"
   printf 'logs=%q\n' "$run_dir/logs"
   echo "names=(${names[*]})"
   echo "commands=("
@@ -186,7 +188,9 @@ EOF
   cat <<'EOF'
 name=${names[$SLURM_ARRAY_TASK_ID]}
 log="$logs/$name.log"
-[ -e "$logs/$name.done" ] && { echo "$name finished already"; exit 0; }
+marker="$logs/$name.done"  # holds the total a run reached; empty where written before totals were kept
+[ -e "$marker" ] && { [ ! -s "$marker" ] || [ "$(cat "$marker")" -ge "$total" ]; } \
+  && { echo "$name finished already"; exit 0; }
 stamp() { echo "[sweep.slurm $(date -u +%Y-%m-%dT%H:%M:%S) job $SLURM_JOB_ID, start ${SLURM_RESTART_COUNT:-0}] $*" >> "$log"; }
 stamp "task $SLURM_ARRAY_TASK_ID starts $name"
 eval "exec ${commands[$SLURM_ARRAY_TASK_ID]}" >> "$log" 2>&1 &  # the background shell becomes the run
@@ -199,7 +203,7 @@ while true; do  # a trapped signal ends wait early; wait again until the run has
   kill -0 $run 2> /dev/null || break
 done
 if [ "$status" = 0 ]; then
-  touch "$logs/$name.done"
+  echo "$total" > "$marker"
   stamp "finished"
 elif [ "$status" = 143 ] && [ "$near_limit" = 1 ] && [ "$requeue" = 1 ]; then
   stamp "stopped at its checkpoint before the time limit: requeued"
@@ -226,16 +230,20 @@ if [ "$slurm" = 1 ]; then
 fi
 
 export OMP_NUM_THREADS=$threads MKL_NUM_THREADS=$threads
+finished() {  # <name>.done holds the total the run reached (empty: written before totals were kept)
+  local marker="$run_dir/logs/$1.done"
+  [ -e "$marker" ] && { [ ! -s "$marker" ] || [ "$(cat "$marker")" -ge "$total" ]; }
+}
 run_one() {  # in its own background shell, which holds the run's lock until the run exits
   local name=$1 cmd=$2 status=0
   exec 9>> "$run_dir/logs/$name.lock"
   if ! flock -n 9; then echo "skip    $name (running in another sweep)"; return 0; fi
-  if [ -e "$run_dir/logs/$name.done" ]; then echo "skip    $name (finished)"; return 0; fi
+  if finished "$name"; then echo "skip    $name (finished)"; return 0; fi
   rm -f "$run_dir/logs/$name.failed"
   echo "start   $name"
   eval "$cmd" >> "$run_dir/logs/$name.log" 2>&1 || status=$?
   if [ "$status" = 0 ]; then
-    touch "$run_dir/logs/$name.done"; echo "done    $name"
+    echo "$total" > "$run_dir/logs/$name.done"; echo "done    $name"
   else
     touch "$run_dir/logs/$name.failed"; echo "FAILED  $name (exit $status; see $run_dir/logs/$name.log)"
   fi
@@ -243,7 +251,7 @@ run_one() {  # in its own background shell, which holds the run's lock until the
 started=()
 for i in "${!commands[@]}"; do
   name=${names[$i]}
-  if [ -e "$run_dir/logs/$name.done" ]; then echo "skip    $name (finished)"; continue; fi
+  if finished "$name"; then echo "skip    $name (finished)"; continue; fi
   while [ "$(jobs -rp | wc -l)" -ge "$jobs" ]; do wait -n || true; done
   started+=("$name")
   run_one "$name" "${commands[$i]}" &
@@ -252,7 +260,7 @@ wait
 failed=0; elsewhere=0
 for name in "${started[@]}"; do
   if [ -e "$run_dir/logs/$name.failed" ]; then failed=$((failed + 1))
-  elif [ ! -e "$run_dir/logs/$name.done" ]; then elsewhere=$((elsewhere + 1)); fi
+  elif ! finished "$name"; then elsewhere=$((elsewhere + 1)); fi
 done
 [ "$failed" = 0 ] || { echo "sweep.sh: $failed runs failed" >&2; exit 1; }
 [ "$elsewhere" = 0 ] || { echo "sweep.sh: another sweep under $run_dir is running $elsewhere of these runs"; exit 0; }

@@ -626,3 +626,21 @@ def test_bad_runs_are_refused_in_one_line_before_the_dry_run_prints_or_anything_
         assert result.returncode == 2 and result.stdout == "", (mode, result.stdout)
         assert len(result.stderr.strip().splitlines()) == 1 and message in result.stderr, (mode, result.stderr)
     assert not (tmp_path / "runs").exists()
+
+
+def test_a_sweep_with_a_larger_total_continues_its_finished_runs_and_skips_them_at_the_same_total(tmp_path):
+    fake = tmp_path / "fake_python"  # a stand-in for python that notes each run's total
+    fake.write_text('#!/usr/bin/env bash\necho "$*" | grep -o -- "--total-timesteps [0-9]*" >> "$FAKE_CALLS"\n')
+    fake.chmod(0o755)
+    env = {**os.environ, "PYTHON": str(fake), "FAKE_CALLS": str(tmp_path / "calls")}
+    run_dir = tmp_path / "runs"
+    for total in ("128", "256", "256", "128"):
+        result = sweep("smoke", "--jobs", "2", "--run-dir", str(run_dir), "--total-timesteps", total, env=env)
+        assert result.returncode == 0, result.stderr
+    lines = (tmp_path / "calls").read_text().splitlines()  # 4 runs at 128, continued once to 256, then skipped
+    assert lines.count("--total-timesteps 128") == 4 and lines.count("--total-timesteps 256") == 4, lines
+    markers = sorted(run_dir.glob("logs/*.done"))
+    assert len(markers) == 4 and all(m.read_text().strip() == "256" for m in markers)
+    markers[0].write_text("")  # a marker written before totals were kept: finished at any total
+    sweep("smoke", "--jobs", "2", "--run-dir", str(run_dir), "--total-timesteps", "512", env=env)
+    assert (tmp_path / "calls").read_text().splitlines().count("--total-timesteps 512") == 3
