@@ -114,6 +114,36 @@ class Killed(Exception):
     """Stands in for a SIGKILL right after a checkpoint."""
 
 
+def run_killed_after_checkpoint(module, monkeypatch, argv, iteration):
+    """module.main(argv), killed right after it writes the checkpoint of update `iteration`."""
+    write_checkpoint = module.write_checkpoint
+
+    def write_then_die(checkpoint_dir, at, state, writer):
+        path = write_checkpoint(checkpoint_dir, at, state, writer)
+        if at == iteration:
+            raise Killed
+        return path
+
+    monkeypatch.setattr(module, "write_checkpoint", write_then_die)
+    with pytest.raises(Killed):
+        module.main(argv)
+    monkeypatch.setattr(module, "write_checkpoint", write_checkpoint)
+
+
+def capture_resumed_states(module, monkeypatch):
+    """{run_dir: the state (training_state, less args) each later resume of module.main restored}."""
+    restore, resumed = module.restore_training_state, {}
+
+    def restore_and_capture(checkpoint, *objects):
+        restore(checkpoint, *objects)
+        args = argparse.Namespace(**checkpoint["args"])
+        state = module.training_state(args, checkpoint["iteration"], checkpoint["global_step"], *objects)
+        resumed[checkpoint["args"]["run_dir"]] = {k: copy.deepcopy(v) for k, v in state.items() if k != "args"}
+
+    monkeypatch.setattr(module, "restore_training_state", restore_and_capture)
+    return resumed
+
+
 @pytest.mark.parametrize(
     "module,flags",
     [
@@ -150,34 +180,15 @@ def test_a_run_resumed_mid_way_continues_from_what_the_checkpoint_and_the_uninte
     batch = 64 if module is ppo_continuous_bae else 128
     common = [*flags, "--total-timesteps", str(4 * batch), "--checkpoint-every", "2", "--seed", "4"]
     module.main([*common, "--run-dir", str(tmp_path / "whole"), "--run-name", "run"])
-
-    write_checkpoint = module.write_checkpoint
-
-    def write_then_die(checkpoint_dir, iteration, state, writer):
-        path = write_checkpoint(checkpoint_dir, iteration, state, writer)
-        if iteration == 2:
-            raise Killed
-        return path
-
-    monkeypatch.setattr(module, "write_checkpoint", write_then_die)
-    with pytest.raises(Killed):
-        module.main([*common, "--run-dir", str(tmp_path / "killed"), "--run-name", "run"])
-    monkeypatch.setattr(module, "write_checkpoint", write_checkpoint)
-
-    restore, resumed = module.restore_training_state, {}
-
-    def restore_and_capture(checkpoint, *objects):
-        restore(checkpoint, *objects)
-        args = argparse.Namespace(**checkpoint["args"])
-        state = module.training_state(args, checkpoint["iteration"], checkpoint["global_step"], *objects)
-        resumed["state"] = copy.deepcopy(state)  # as restored, before the run goes on
-
-    monkeypatch.setattr(module, "restore_training_state", restore_and_capture)
+    run_killed_after_checkpoint(
+        module, monkeypatch, [*common, "--run-dir", str(tmp_path / "killed"), "--run-name", "run"], 2
+    )
+    resumed = capture_resumed_states(module, monkeypatch)
     module.main([*common, "--run-dir", str(tmp_path / "killed"), "--run-name", "run", "--resume", "auto"])
 
     checkpoint = module.load_checkpoint(str(tmp_path / "killed" / "run" / "checkpoints" / "update_000002.pt"))
     whole = module.load_checkpoint(str(tmp_path / "whole" / "run" / "checkpoints" / "update_000002.pt"))
-    state = {k: v for k, v in resumed["state"].items() if k != "args"}
+    state = resumed[str(tmp_path / "killed")]  # as restored, before the run goes on
     assert state["iteration"] == 2 and state["global_step"] == 2 * batch
     assert_same(state, {k: v for k, v in checkpoint.items() if k != "args"})
     assert_same(state, {k: v for k, v in whole.items() if k != "args"})
@@ -208,29 +219,10 @@ def test_a_finished_run_continued_to_a_larger_budget_is_the_run_started_with_it(
     batch = 64 if module is ppo_continuous_bae else 128
     common = [*flags, "--checkpoint-every", "2", "--seed", "5", "--run-name", "run"]
     module.main([*common, "--total-timesteps", str(2 * batch), "--run-dir", str(tmp_path / "short")])
-
-    write_checkpoint = module.write_checkpoint
-
-    def write_then_die(checkpoint_dir, iteration, state, writer):
-        path = write_checkpoint(checkpoint_dir, iteration, state, writer)
-        if iteration == 2:
-            raise Killed
-        return path
-
-    monkeypatch.setattr(module, "write_checkpoint", write_then_die)
-    with pytest.raises(Killed):
-        module.main([*common, "--total-timesteps", str(4 * batch), "--run-dir", str(tmp_path / "long")])
-    monkeypatch.setattr(module, "write_checkpoint", write_checkpoint)
-
-    restore, resumed = module.restore_training_state, {}
-
-    def restore_and_capture(checkpoint, *objects):
-        restore(checkpoint, *objects)
-        args = argparse.Namespace(**checkpoint["args"])
-        state = module.training_state(args, checkpoint["iteration"], checkpoint["global_step"], *objects)
-        resumed[checkpoint["args"]["run_dir"]] = {k: copy.deepcopy(v) for k, v in state.items() if k != "args"}
-
-    monkeypatch.setattr(module, "restore_training_state", restore_and_capture)
+    run_killed_after_checkpoint(
+        module, monkeypatch, [*common, "--total-timesteps", str(4 * batch), "--run-dir", str(tmp_path / "long")], 2
+    )
+    resumed = capture_resumed_states(module, monkeypatch)
     for name in ("short", "long"):
         module.main(
             [*common, "--total-timesteps", str(4 * batch), "--run-dir", str(tmp_path / name), "--resume", "auto"]
