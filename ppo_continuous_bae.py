@@ -1054,7 +1054,7 @@ def check_loss(stats, iteration, last_checkpoint):
     if not torch.isfinite(stats["loss"]):
         bad = [name for name, value in stats.items() if name != "loss" and not torch.isfinite(value)]
         raise SystemExit(
-            f"{PROG}: error: non-finite {', '.join(bad)} at update {iteration}; "
+            f"{PROG}: error: non-finite {', '.join(bad) or 'loss (every term finite)'} at update {iteration}; "
             f"stopped, last good checkpoint: {last_checkpoint}"
         )
 

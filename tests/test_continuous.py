@@ -385,3 +385,16 @@ def test_the_import_torch_compile_makes_prints_no_deprecation_warnings():
         [sys.executable, "-W", "always::DeprecationWarning", "-c", code], cwd=ROOT, capture_output=True, text=True
     )
     assert result.returncode == 0 and "script_method" not in result.stderr, result.stderr
+
+
+@pytest.mark.parametrize("module", ["ppo_continuous_bae", "ppo_procgen_bae"])
+def test_a_non_finite_loss_of_finite_terms_is_named_as_the_loss(module):
+    module = importlib.import_module(module)
+    stats = {"loss": torch.tensor(float("inf")), "value_loss": torch.tensor(1.0), "entropy": torch.tensor(2.0)}
+    with pytest.raises(SystemExit) as stop:
+        module.check_loss(stats, 3, "update_000002.pt")
+    assert "non-finite loss (every term finite) at update 3; stopped, last good checkpoint" in str(stop.value.code)
+    stats["value_loss"] = torch.tensor(float("nan"))
+    with pytest.raises(SystemExit) as stop:
+        module.check_loss(stats, 3, None)
+    assert "non-finite value_loss at update 3" in str(stop.value.code)
