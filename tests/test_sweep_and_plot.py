@@ -16,6 +16,9 @@ from conftest import ROOT, same_table
 SWEEP = os.path.join(ROOT, "scripts", "sweep.sh")
 
 
+SLOW = pytest.mark.slow
+
+
 def sweep(*args, check=False, **kwargs):
     """sweep.sh's result; without check, --no-check spares each call the ~3 s its flag check imports."""
     flags = [*args[:1], *([] if check else ["--no-check"]), *args[1:]]
@@ -612,10 +615,13 @@ def test_results_md_quotes_the_committed_per_task_table():
 @pytest.mark.parametrize(
     "args,message",
     [
-        (["paper-dmc", "--envs", "NoSuchEnv-v0"], "unknown environment id 'NoSuchEnv-v0'"),
-        (["paper-procgen", "--envs", "dm_control/quadruped-run-v0"], "unknown Procgen game"),
-        (["paper-dmc", "--seeds", "1", "--", "--bogus"], "unrecognized arguments: --bogus"),
-        (["paper-dmc", "--seeds", "1", "--", "--clip-coef", "-1"], "argument --clip-coef: must be in (0, inf)"),
+        # These import the training script (a few seconds each): slow.
+        pytest.param(["paper-dmc", "--envs", "NoSuchEnv-v0"], "unknown environment id 'NoSuchEnv-v0'", marks=SLOW),
+        pytest.param(["paper-procgen", "--envs", "dm_control/quadruped-run-v0"], "unknown Procgen game", marks=SLOW),
+        pytest.param(["paper-dmc", "--seeds", "1", "--", "--bogus"], "unrecognized arguments: --bogus", marks=SLOW),
+        pytest.param(
+            ["paper-dmc", "--seeds", "1", "--", "--clip-coef", "-1"], "--clip-coef: must be in (0, inf)", marks=SLOW
+        ),
         (["paper-dmc", "--methods", "gae,gae", "--seeds", "1"], "is listed twice"),
         (["paper-dmc", "--seeds", "1,1", "--methods", "bae"], "is listed twice"),
     ],
