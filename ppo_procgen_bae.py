@@ -1025,8 +1025,10 @@ def evaluate_test_levels(agent, test_envs, test_obs, args, writer, global_step, 
         for _ in range(args.eval_steps):
             with autocast():
                 logits = agent(test_obs)[0]
-            probs = torch.softmax(logits.float(), -1)
-            action = logits.argmax(-1) if args.eval_greedy else torch.multinomial(probs, 1, generator=generator)[:, 0]
+            if args.eval_greedy:
+                action = logits.argmax(-1)
+            else:
+                action = torch.multinomial(torch.softmax(logits.float(), -1), 1, generator=generator)[:, 0]
             test_obs_np, _, _, _, infos = test_envs.step(action.cpu().numpy())
             test_obs = torch.as_tensor(test_obs_np, device=test_obs.device)
             log_episodes(writer, infos, global_step, prefix="charts/test_")
