@@ -30,27 +30,38 @@ def sweep(*args):
 
 
 def queue(job):
-    """{array task id: (state, reason)} of every task Slurm still holds a record of, in any state (-t all:
-    nothing squeue's default filter hides, a task being requeued included); None once Slurm has forgotten the
-    job (MinJobAge after its last task ended); {} while squeue fails otherwise (a busy controller), which
-    never reads as "gone"."""
+    """{array task id: (state, reason, expected start)} of every task Slurm still holds a record of, in any
+    state (-t all: nothing squeue's default filter hides, a task being requeued included); None once Slurm
+    has forgotten the job (MinJobAge after its last task ended); {} while squeue fails otherwise (a busy
+    controller), which never reads as "gone"."""
     out = subprocess.run(
-        ["squeue", "-h", "-r", "-t", "all", "-j", str(job), "-o", "%i %T %r"], capture_output=True, text=True
+        ["squeue", "-h", "-r", "-t", "all", "-j", str(job), "-o", "%i %T %r %S"], capture_output=True, text=True
     )
     if out.returncode != 0:
         return None if "Invalid job id" in out.stderr else {}
-    return {line.split()[0]: tuple(line.split()[1:3]) for line in out.stdout.splitlines()}
+    return {line.split()[0]: tuple(line.split()[1:4]) for line in out.stdout.splitlines()}
 
 
-def wait_for(job, timeout):
+def seconds_until(stamp):
+    """Seconds from now to squeue's %S time (local time); 0 for N/A or an unknown time."""
+    try:
+        return time.mktime(time.strptime(stamp, "%Y-%m-%dT%H:%M:%S")) - time.time()
+    except ValueError:
+        return 0
+
+
+def wait_for(job, timeout, release_after=10):
     """Wait until Slurm has forgotten the job: a requeued task keeps its record, so only the end of its last
     start lets it go. A task requeued by its own script waits out Slurm's requeue delay (about 2 minutes) as
-    pending for its begin time; the tests start it at once instead."""
+    pending for its begin time; the tests move that begin time to release_after seconds from now. Not at
+    once: a task started again within a second of its requeue can reach slurmd while its last start is
+    still being cleaned up, and slurmd then refuses it ("Job credential revoked": the task ends FAILED)."""
     deadline = time.time() + timeout
     while (tasks := queue(job)) is not None:
-        for task, (state, reason) in tasks.items():
-            if state == "PENDING" and reason == "BeginTime":
-                subprocess.run(["scontrol", "update", f"JobId={task}", "StartTime=now"], capture_output=True)
+        for task, (state, reason, start) in tasks.items():
+            if state == "PENDING" and reason == "BeginTime" and seconds_until(start) > release_after + 5:
+                begin = f"StartTime=now+{release_after}"
+                subprocess.run(["scontrol", "update", f"JobId={task}", begin], capture_output=True)
         assert time.time() < deadline, f"job {job} still queued: {tasks}"
         time.sleep(1)
 
@@ -77,8 +88,9 @@ def test_the_smoke_sweep_runs_as_a_job_array_and_every_task_finishes(tmp_path):
 
 def test_a_run_past_its_time_limit_checkpoints_before_it_requeues_resumes_and_finishes(tmp_path):
     # Tasks of two minutes, each told 30 s before its limit (Slurm sends it up to 60 s earlier), and at least
-    # 2 minutes of training even at 6,000 SPS (this config runs at 2,700-4,000 here): it cannot finish in one.
-    # Eager updates (--no-compile) keep the start of every task short.
+    # 2 minutes of training even at 6,000 SPS (this config runs at 1,600-4,000 SPS on the machines it ran on):
+    # it cannot finish in one. Eager updates (--no-compile) keep the start of every task short. The wait allows
+    # for 700 SPS, a machine shared with other work.
     total = 64 * 12000
     earlier = completions()
     job = sweep(
@@ -99,7 +111,7 @@ def test_a_run_past_its_time_limit_checkpoints_before_it_requeues_resumes_and_fi
         "--checkpoint-every",
         "0",
     )
-    wait_for(job, timeout=900)
+    wait_for(job, timeout=1800)
     name = f"{CARTPOLE}__gae__1"
     log = (tmp_path / "logs" / f"{name}.log").read_text()
     assert (tmp_path / "logs" / f"{name}.done").exists(), log
