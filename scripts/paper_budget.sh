@@ -14,11 +14,13 @@
 #   8  Quadruped Run, rad and drac, seeds 1-5
 #   9  Cartpole Three Poles, the BAE variants below, seeds 1-5
 #  10  HalfCheetah, the BAE variants below, seeds 1-5
+#  11  Procgen starpilot, gae and bae, seeds 1-5, float32 (--no-bf16), in rounds: every run to 0.5M steps,
+#      then every run continued to 1M, 1.5M and 2M; each round's final models kept as model_<steps>.pt
 # bae-authors is --method bae --bae-value-target original --aug-low 0.6 --aug-high 1.2. The variants of
 # blocks 9-10 span how far BAE moves the advantages from GAE's (charts/bae_advantage_distance):
 # bae-m4 --bae-num-augs 4; bae-wide --aug-low 0.2 --aug-high 1.8 (scaling with mean 1); bae-noise
-# --aug gaussian_noise --aug-std 1.0 (noise centred on the observation). Blocks 2-10
-# run 2M steps with the training scripts of --code DIR (default this checkout): keep one frozen
+# --aug gaussian_noise --aug-std 1.0 (noise centred on the observation). Blocks 2-11
+# run the training scripts of --code DIR (default this checkout), blocks 2-10 for 2M steps: keep one frozen
 # commit for the whole comparison (each run logs it) and RUN_DIR outside the checkout. Started
 # again with the same RUN_DIR it skips finished runs and resumes the others from their checkpoints.
 # Continuous runs save their final model (--save-model). --dry-run prints the commands; --no-check
@@ -39,7 +41,7 @@ while [ $# -gt 0 ]; do
 done
 [ $# -ge 1 ] || { usage >&2; exit 2; }
 run_dir=$1; shift
-all_blocks=(1 2 3 4 5 6 7 8 9 10)
+all_blocks=(1 2 3 4 5 6 7 8 9 10 11)
 blocks=("$@"); [ ${#blocks[@]} -gt 0 ] || blocks=("${all_blocks[@]}")
 for block in "${blocks[@]}"; do  # all checked before any runs
   known=0; for b in "${all_blocks[@]}"; do [ "$block" = "$b" ] && known=1; done
@@ -61,6 +63,19 @@ variants() {  # the three BAE variants of blocks 9-10, seed-major: every variant
   done
 }
 
+procgen_rounds=(500000 1000000 1500000 2000000)
+keep_round() {  # block 11: wait until each of its runs has reached $1 steps, then keep its model as model_$1.pt
+  [ ${#dry_run[@]} -eq 0 ] || return 0
+  local name marker
+  for seed in 1 2 3 4 5; do
+    for method in gae bae; do
+      name="starpilot__${method}__$seed"; marker="$run_dir/logs/$name.done"
+      until [ -s "$marker" ] && [ "$(cat "$marker")" -ge "$1" ]; do sleep 60; done
+      cp -n "$run_dir/$name/model.pt" "$run_dir/$name/model_$1.pt"
+    done
+  done
+}
+
 lane() {  # every block in order, one run at a time
   for block in "${blocks[@]}"; do
     case "$block" in
@@ -78,6 +93,11 @@ lane() {  # every block in order, one run at a time
       8) "$sweep" "${quadruped[@]}" --methods rad,drac --seeds 1-5 "${frozen[@]}" -- --save-model ;;
       9) variants "${cartpole[@]}" ;;
       10) variants "${cheetah[@]}" ;;
+      11) for total in "${procgen_rounds[@]}"; do  # a round ends when both lanes have finished its runs
+            "$sweep" paper-procgen --envs starpilot --methods gae,bae --seeds 1-5 --code "$code" \
+              --total-timesteps "$total" "${common[@]}" -- --no-bf16 --save-model
+            keep_round "$total"
+          done ;;
     esac
   done
 }

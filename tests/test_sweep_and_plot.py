@@ -468,11 +468,22 @@ def test_paper_budget_blocks_run_in_order_on_the_frozen_code_and_unknown_blocks_
             .stdout.strip()
             .splitlines()
         )
-        == 110
+        == 150
     )
+    (frozen / "ppo_procgen_bae.py").touch()
+    block_11 = subprocess.run(
+        ["bash", script, "--dry-run", "--no-check", "--code", str(frozen), str(tmp_path), "11"],
+        capture_output=True,
+        text=True,
+    ).stdout.splitlines()
+    runs = [f"starpilot__{m}__{s}" for s in range(1, 6) for m in ("gae", "bae")]
+    assert [line.split("--run-name ")[1].split()[0] for line in block_11] == runs * 4
+    for i, line in enumerate(block_11):  # rounds of 0.5M steps, float32 (the last precision flag wins), on --code
+        assert f"{frozen}/ppo_procgen_bae.py" in line and f"--total-timesteps {500000 * (1 + i // 10)} " in line
+        assert line.rstrip().endswith("--bf16 --no-bf16 --save-model") and "--num-threads 1 " in line
     empty = tmp_path / "empty"
-    refused = subprocess.run(["bash", script, str(empty), "1", "11"], capture_output=True, text=True)
-    assert refused.returncode == 2 and "unknown block '11'" in refused.stderr and not empty.exists()
+    refused = subprocess.run(["bash", script, str(empty), "1", "12"], capture_output=True, text=True)
+    assert refused.returncode == 2 and "unknown block '12'" in refused.stderr and not empty.exists()
 
 
 def test_paper_budget_lanes_run_every_run_once_two_at_a_time_without_waiting_at_a_block_end(tmp_path):
