@@ -143,6 +143,8 @@ def random_conv(images, generator, kernel_size=3):
     Kernels are drawn from N(0, 1 / (C k^2)) (Xavier-style); one grouped
     convolution filters the whole batch.
     """
+    if kernel_size % 2 == 0:
+        raise ValueError(f"random_conv's kernel_size must be odd (it keeps the image size), got {kernel_size}")
     batch, height, width, channels = images.shape
     fan_in = channels * kernel_size * kernel_size
     kernels = (
@@ -178,9 +180,20 @@ def names(kind):
     return [name for name, (k, _) in AUGMENTATIONS.items() if k == kind]
 
 
+# The scripts' --aug-<parameter> flags: each parameter's interval where it is not [0, inf), and the pairs
+# (lower, upper) that must be ordered.
+PARAMETER_BOUNDS = {"p": "[0, 1]", "kernel_size": "[1, inf)"}
+ORDERED_PARAMETERS = (("low", "high"), ("box_min", "box_max"))
+
+
+def defaults(name):
+    """{parameter: default} of augmentation ``name``, its parameters besides the input and the generator."""
+    return {k: v.default for k, v in list(inspect.signature(AUGMENTATIONS[name][1]).parameters.items())[2:]}
+
+
 def parameters(name):
     """The names of the parameters augmentation ``name`` takes besides the input and the generator."""
-    return tuple(inspect.signature(AUGMENTATIONS[name][1]).parameters)[2:]
+    return tuple(defaults(name))
 
 
 def make(name, kind, **params):

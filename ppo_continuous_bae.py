@@ -1,11 +1,10 @@
 """PPO with GAE, BAE, RAD or DrAC on continuous control (DeepMind Control, PyBullet).
 
-One file, in the order it runs: arguments, checkpoints, environments, agent,
-rollout and advantages, update, logging; then main(), which runs them in that
-order. ``--method`` changes five places, each marked ``[method]``: BAE's
-augmented values (rollout_value_sets) and its advantages and value targets
-(advantages_and_returns), RAD's and DrAC's augmented batch (epoch_batch),
-DrAC's regulariser (ppo_loss); see README.md.
+One file. The RL first, in the order it runs: the agent, the rollout's values and advantages, the PPO update,
+then main(), the training loop; after it the plumbing that serves them: arguments, environments, checkpoints,
+logging. ``--method`` changes four functions, at the places marked ``[method]``: rollout_value_sets (BAE's
+augmented values), advantages_and_returns (BAE's advantages and value targets), epoch_batch (RAD's and DrAC's
+augmented batch) and ppo_loss (DrAC's regulariser); see README.md.
 """
 
 import argparse
@@ -45,14 +44,320 @@ import augmentations
 from advantage import bae, bae_diagnostics, gae
 
 PROG = "ppo_continuous_bae.py"
+METHODS = ("gae", "bae", "rad", "drac")  # a new method: its name here, its code at each [method]
+AUG_KIND = "vector"
+# Paper, Sec. IV-A: BAE scales by U[0.8, 1.4]; RAD and DrAC by amplitude_scale's own range, U[0.6, 1.2].
+METHOD_AUG_DEFAULTS = {"bae": {"low": 0.8, "high": 1.4}}
 RETURN_WINDOW = 20  # episodes whose mean return each update prints
 RETURN_DECIMALS = 1
-
-METHODS = ("gae", "bae", "rad", "drac")
-# Paper, Sec. IV-A: amplitude-scaling range per method.
-DEFAULT_AUG_RANGE = {"bae": (0.8, 1.4), "rad": (0.6, 1.2), "drac": (0.6, 1.2), "gae": (0.6, 1.2)}
-
 SEED_RANGE = "[0, 4294967296)"  # numpy seeds are below 2**32
+
+
+# Agent
+
+
+def layer_init(layer, std=np.sqrt(2), bias_const=0.0):
+    nn.init.orthogonal_(layer.weight, std)
+    nn.init.constant_(layer.bias, bias_const)
+    return layer
+
+
+def mlp(in_dim, out_dim, out_std):
+    return nn.Sequential(
+        layer_init(nn.Linear(in_dim, 64)),
+        nn.Tanh(),
+        layer_init(nn.Linear(64, 64)),
+        nn.Tanh(),
+        layer_init(nn.Linear(64, out_dim), std=out_std),
+    )
+
+
+class Agent(nn.Module):
+    """Separate 64-64 tanh MLPs for value and Gaussian mean; state-independent log-std."""
+
+    def __init__(self, obs_dim, act_dim):
+        super().__init__()
+        self.critic = mlp(obs_dim, 1, out_std=1.0)
+        self.actor_mean = mlp(obs_dim, act_dim, out_std=0.01)
+        self.actor_logstd = nn.Parameter(torch.zeros(1, act_dim))
+
+    def get_value(self, x):
+        return self.critic(x).squeeze(-1)
+
+    def get_dist(self, x):
+        mean = self.actor_mean(x)
+        return Normal(mean, self.actor_logstd.expand_as(mean).exp(), validate_args=False)
+
+
+class NumpyActor:
+    """A snapshot of the actor for the rollout, in numpy: one observation through the 64-64 mean MLP takes
+    numpy a few microseconds, several times less than torch's per-op dispatch at this size. Taken afresh
+    before every rollout."""
+
+    def __init__(self, agent):
+        self.layers = [
+            (layer.weight.detach().cpu().numpy().T.copy(), layer.bias.detach().cpu().numpy().copy())
+            for layer in agent.actor_mean
+            if isinstance(layer, nn.Linear)
+        ]
+        self.std = agent.actor_logstd.detach().exp().cpu().numpy()[0]
+
+    def mean(self, obs):
+        (w1, b1), (w2, b2), (w3, b3) = self.layers  # mlp(): Linear, Tanh, Linear, Tanh, Linear
+        return np.tanh(np.tanh(obs @ w1 + b1) @ w2 + b2) @ w3 + b3
+
+    def sample(self, obs, rng):
+        """a ~ N(mean(obs), std^2) for float32 observations [N, D]; float32 actions [N, A]."""
+        mean = self.mean(obs)
+        return mean + self.std * rng.standard_normal(mean.shape, dtype=np.float32)
+
+
+# Rollout and advantages
+
+
+def rollout_value_sets(agent, clean, args, augment, aug_generator):
+    """Values [M+1, T+1, N] of the rollout's observations clean [T+1, N, D] with the rollout's parameters,
+    one pass: the clean ones, and for BAE those of M augmented copies after them."""
+    T1, N, obs_dim = clean.shape
+    if args.method != "bae":
+        return agent.get_value(clean)[None]
+    # [method] BAE, Algorithm 1, line 9: M augmented copies of every observation of the rollout, valued in the
+    # same pass as the clean ones. Used nowhere else.
+    copies = augment(clean.expand(args.bae_num_augs, -1, -1, -1).reshape(-1, obs_dim), aug_generator)
+    value_sets = agent.get_value(torch.cat((clean.reshape(-1, obs_dim), copies)))
+    return value_sets.reshape(1 + args.bae_num_augs, T1, N)
+
+
+def advantages_and_returns(args, rewards, value_sets, dones, last_done):
+    """Advantages and value targets [T, N] (Algorithm 1, line 10) from value_sets [M+1, T+1, N], the
+    clean values first and, for BAE, those of the M augmented copies after them."""
+    values, next_value = value_sets[0, :-1], value_sets[0, -1]
+    if args.method != "bae":
+        advantages = gae(rewards, values, dones, next_value, last_done, args.gamma, args.gae_lambda)
+        return advantages, advantages + values
+    # [method] BAE: Eq. 3-5 over the M+1 value sets; the value target by --bae-value-target.
+    advantages = bae(rewards, value_sets[:, :-1], dones, value_sets[:, -1], last_done, args.gamma, args.gae_lambda)
+    if args.bae_value_target == "mean":
+        return advantages, advantages + value_sets[:, :-1].mean(0)
+    if args.bae_value_target == "clean":
+        return advantages, advantages + values
+    gae_advantages = gae(rewards, values, dones, next_value, last_done, args.gamma, args.gae_lambda)
+    return advantages, gae_advantages + value_sets[:, :-1].mean(0)
+
+
+# PPO update, one minibatch: loss, gradients, gradient clipping and Adam in one function, so that torch.compile
+# (--compile) makes them one graph. At 64-64 MLPs the eager update is per-op overhead, not arithmetic: about
+# 1.4 ms per minibatch eager against 0.27 ms compiled (scripts/bench_continuous.py --minibatch-steps).
+
+
+def ppo_loss(agent, mb, args):
+    """CleanRL's PPO loss on a minibatch dict of [B, ...] tensors, plus DrAC's regularisers."""
+    dist, newvalue = agent.get_dist(mb["obs"]), agent.get_value(mb["obs"])
+    newlogprob = dist.log_prob(mb["actions"]).sum(-1)
+    entropy = dist.entropy().sum(-1)
+    logratio = newlogprob - mb["logprobs"]
+    ratio = logratio.exp()
+
+    mb_advantages = mb["advantages"]
+    if args.norm_adv:
+        mb_advantages = (mb_advantages - mb_advantages.mean()) / (mb_advantages.std() + 1e-8)
+    pg_loss1 = -mb_advantages * ratio
+    pg_loss2 = -mb_advantages * torch.clamp(ratio, 1 - args.clip_coef, 1 + args.clip_coef)
+    pg_loss = torch.max(pg_loss1, pg_loss2).mean()
+
+    if args.clip_vloss:
+        v_loss_unclipped = (newvalue - mb["returns"]) ** 2
+        v_clipped = mb["values"] + torch.clamp(newvalue - mb["values"], -args.clip_coef, args.clip_coef)
+        v_loss_clipped = (v_clipped - mb["returns"]) ** 2
+        v_loss = 0.5 * torch.max(v_loss_unclipped, v_loss_clipped).mean()
+    else:
+        v_loss = 0.5 * ((newvalue - mb["returns"]) ** 2).mean()
+
+    entropy_loss = entropy.mean()
+    loss = pg_loss - args.ent_coef * entropy_loss + v_loss * args.vf_coef
+    stats = {"policy_loss": pg_loss, "value_loss": v_loss, "entropy": entropy_loss}
+
+    if args.method == "drac":  # [method] DrAC's regulariser
+        # G_pi = -log pi(a'|f(s)), a' ~ pi(.|s) (mb["drac_noise"] draws it); G_V = 0.5 (V(f(s)) - sg V(s))^2.
+        sampled = (dist.mean + dist.stddev * mb["drac_noise"]).detach()
+        stats["drac_policy_reg"] = -agent.get_dist(mb["drac_obs"]).log_prob(sampled).sum(-1).mean()
+        stats["drac_value_reg"] = 0.5 * ((agent.get_value(mb["drac_obs"]) - newvalue.detach()) ** 2).mean()
+        loss = loss + args.drac_coef * (stats["drac_policy_reg"] + stats["drac_value_reg"])
+
+    with torch.no_grad():
+        stats["old_approx_kl"] = (-logratio).mean()
+        stats["approx_kl"] = ((ratio - 1) - logratio).mean()
+        stats["clipfrac"] = ((ratio - 1.0).abs() > args.clip_coef).float().mean()
+    stats["loss"] = loss
+    return loss, stats
+
+
+def adam_(params, grads, state, lr, beta1=0.9, beta2=0.999, eps=1e-5):
+    """Adam in place, the update torch.optim.Adam makes (Kingma & Ba 2015, Algorithm 1)."""
+    state["step"] += 1
+    bias_correction1 = 1 - beta1 ** state["step"]
+    bias_correction2_sqrt = (1 - beta2 ** state["step"]).sqrt()
+    for param, grad, exp_avg, exp_avg_sq in zip(params, grads, state["exp_avg"], state["exp_avg_sq"]):
+        exp_avg.lerp_(grad, 1 - beta1)
+        exp_avg_sq.mul_(beta2).addcmul_(grad, grad, value=1 - beta2)
+        param.sub_(lr / bias_correction1 * exp_avg / (exp_avg_sq.sqrt() / bias_correction2_sqrt + eps))
+
+
+def new_adam_state(agent):
+    return {
+        "step": torch.zeros((), device=agent.actor_logstd.device),
+        "exp_avg": [torch.zeros_like(p) for p in agent.parameters()],
+        "exp_avg_sq": [torch.zeros_like(p) for p in agent.parameters()],
+    }
+
+
+def minibatch_step(agent, adam_state, lr, batch, mb_inds, args):
+    """One gradient step on the minibatch mb_inds of batch: PPO loss, gradients, clip_grad_norm_'s
+    scaling to max_grad_norm, Adam."""
+    params = list(agent.parameters())
+    loss, stats = ppo_loss(agent, {name: tensor[mb_inds] for name, tensor in batch.items()}, args)
+    grads = torch.autograd.grad(loss, params)
+    with torch.no_grad():
+        total_norm = torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g) for g in grads]))
+        clip = torch.clamp(args.max_grad_norm / (total_norm + 1e-6), max=1.0)
+        adam_(params, [g * clip for g in grads], adam_state, lr)
+    return {name: value.detach() for name, value in stats.items()}
+
+
+def compile_minibatch_step(device):
+    """minibatch_step as one graph: on CUDA replayed as a CUDA graph, on a CPU with its kernels
+    called from C++ rather than Python (cpp_wrapper)."""
+    torch._dynamo.config.trace_autograd_ops = True  # torch.autograd.grad inside the graph
+    if device.type == "cuda":
+        return torch.compile(minibatch_step, mode="reduce-overhead")
+    return torch.compile(minibatch_step, options={"cpp_wrapper": True})
+
+
+def epoch_batch(batch, args, augment, aug_generator):
+    """The batch one epoch trains on. Augmentations are drawn for the whole batch once per epoch (each
+    observation is used once per epoch, so each use still gets a fresh transformation): one call, not one
+    per minibatch."""
+    out = dict(batch)
+    if args.method == "rad":  # [method] RAD trains on augmented observations
+        out["obs"] = augment(batch["obs"], aug_generator)
+    if args.method == "drac":  # [method] DrAC's regulariser: f(s), and the noise that draws a' ~ pi(.|s)
+        out["drac_obs"] = augment(batch["obs"], aug_generator)
+        out["drac_noise"] = torch.randn_like(batch["actions"])
+    return out
+
+
+def main(argv=None):
+    args = parse_args(argv)
+    random.seed(args.seed)
+    np.random.seed(args.seed)
+    torch.manual_seed(args.seed)
+    torch.backends.cudnn.deterministic = args.torch_deterministic
+    torch.set_num_threads(args.num_threads)
+    device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
+    aug_generator = torch.Generator(device=device).manual_seed(args.seed)
+    augment = augmentations.make(args.aug, AUG_KIND, **augmentation_params(args))
+    checkpoint, args.run_dir, args.run_name = resolve_run(args)
+    run_path = writable_run_folder(args)
+    args.git_commit = git_commit()  # logged with the hyperparameters: one code version per comparison
+
+    envs = make_vector_env(args.env_id, args.num_envs, args.gamma)
+    obs_dim = int(np.prod(envs.single_observation_space.shape))
+    act_dim = int(np.prod(envs.single_action_space.shape))
+    render_env = make_render_env(args.env_id) if args.capture_video else None
+    agent = Agent(obs_dim, act_dim).to(device)
+    adam_state = new_adam_state(agent)
+    learning_rate = torch.tensor(float(args.learning_rate), device=device)  # a tensor: annealing recompiles nothing
+    step_fn = compile_minibatch_step(device) if args.compile else minibatch_step
+    if args.compile and device.type == "cuda":  # CUDA graphs replay in place: the optimiser state keeps its address
+        for tensor in [adam_state["step"], *adam_state["exp_avg"], *adam_state["exp_avg_sq"]]:
+            torch._dynamo.mark_static_address(tensor)
+    action_rng = np.random.default_rng(args.seed)  # the rollout's action noise
+
+    # Rollout storage on the host (the rollout's actor runs in numpy), copied to the device once per rollout.
+    T, N = args.num_steps, args.num_envs
+    obs_host, actions_host = (np.zeros((T, N, dim), dtype=np.float32) for dim in (obs_dim, act_dim))
+    rewards_host, dones_host = np.zeros((T, N), dtype=np.float32), np.zeros((T, N), dtype=np.float32)
+    action_low, action_high = envs.single_action_space.low, envs.single_action_space.high
+    recent_returns = deque(maxlen=RETURN_WINDOW)
+    stateful = {"agent": agent, "adam": adam_state, "obs_rms": envs.obs_rms, "return_rms": envs.return_rms}
+    stateful["recent_returns"], generators = recent_returns, {"aug": aug_generator, "action": action_rng}
+
+    first_iteration, global_step = 1, 0
+    if checkpoint is not None:
+        first_iteration, global_step = restore_state(checkpoint, stateful, generators, run_path, args)
+    run = RunOutputs(args, run_path, checkpoint)
+    start_time, start_step = time.time(), global_step
+    next_obs, _ = envs.reset(seed=args.seed + first_iteration - 1)
+    next_done_host = np.zeros(N, dtype=np.float32)
+
+    try:
+        for iteration in range(first_iteration, args.num_iterations + 1):
+            lr = args.learning_rate * (1.0 - (iteration - 1.0) / args.num_iterations if args.anneal_lr else 1.0)
+            learning_rate.fill_(lr)
+
+            # Rollout: the actor on the host, one numpy pass per step, storage preallocated.
+            actor = NumpyActor(agent)
+            for step in range(T):
+                global_step += N
+                obs_host[step] = next_obs
+                dones_host[step] = next_done_host
+                actions_host[step] = actor.sample(next_obs, action_rng)
+                # The env sees the action clipped to its bounds; PPO learns from the sample.
+                next_obs, reward, terminations, truncations, infos = envs.step(
+                    np.minimum(np.maximum(actions_host[step], action_low), action_high)
+                )
+                rewards_host[step] = reward
+                next_done_host = np.logical_or(terminations, truncations).astype(np.float32)
+                log_episodes(run.writer, infos, global_step, recent_returns)
+
+            with torch.inference_mode():
+                host = (obs_host, actions_host, rewards_host, dones_host, next_done_host)
+                obs, actions, rewards, dones, next_done = (torch.as_tensor(x, device=device) for x in host)
+                # Old log-probs and values in one batched pass, with the rollout's parameters.
+                logprobs = agent.get_dist(obs).log_prob(actions).sum(-1)
+                clean = torch.cat((obs, torch.as_tensor(next_obs, device=device)[None]))  # [T+1, N, D]
+                value_sets = rollout_value_sets(agent, clean, args, augment, aug_generator)  # [M+1, T+1, N]
+                advantages, returns = advantages_and_returns(args, rewards, value_sets, dones, next_done)
+                bae_stats = bae_stats_of(args, rewards, value_sets, dones, next_done)
+
+            batch = {
+                "obs": obs.reshape(-1, obs_dim),
+                "actions": actions.reshape(-1, act_dim),
+                "logprobs": logprobs.reshape(-1),
+                "advantages": advantages.reshape(-1),
+                "returns": returns.reshape(-1),
+                "values": value_sets[0, :T].reshape(-1),
+            }
+
+            # PPO update
+            clipfracs = []
+            for epoch in range(args.update_epochs):
+                b_inds = torch.randperm(args.batch_size, device=device)
+                epoch_data = epoch_batch(batch, args, augment, aug_generator)
+                for start in range(0, args.batch_size, args.minibatch_size):
+                    mb_inds = b_inds[start : start + args.minibatch_size]
+                    stats = step_fn(agent, adam_state, learning_rate, epoch_data, mb_inds, args)
+                    check_loss(stats, iteration, run.last_checkpoint)
+                    clipfracs.append(stats["clipfrac"])
+                if args.target_kl is not None and stats["approx_kl"] > args.target_kl:
+                    break
+            check_parameters(agent, iteration, run.last_checkpoint)
+
+            sps = int((global_step - start_step) / (time.time() - start_time))
+            scalars = update_scalars(lr, sps, stats, clipfracs, value_sets[0, :-1], returns, bae_stats)
+            video = lambda: (render_env, video_policy(agent, envs, args.seed, iteration))  # noqa: E731
+            state = lambda: checkpoint_state(args, iteration, global_step, stateful, generators)  # noqa: E731
+            if run.end_update(iteration, global_step, scalars, recent_returns, video, state):
+                break
+    finally:
+        run.close()
+        envs.close()
+        if render_env is not None:
+            render_env.close()
+    run.finish({"args": vars(args), "agent": agent.state_dict(), "obs_rms": dict(vars(envs.obs_rms))})
+
+
+# Arguments
 
 
 class OneLineErrorParser(argparse.ArgumentParser):
@@ -83,12 +388,32 @@ class Number:
         except ValueError:
             raise argparse.ArgumentTypeError(
                 f"expected {'an integer' if self.kind is int else 'a number'}, got {text!r}"
-            ) from None
+            )
         low_ok = value >= self.low if self.interval[0] == "[" else value > self.low
         high_ok = value <= self.high if self.interval[-1] == "]" else value < self.high
         if not (low_ok and high_ok and abs(value) < float("inf")):
             raise argparse.ArgumentTypeError(f"must be in {self.interval}, got {text}")
         return value
+
+
+SWITCH = argparse.BooleanOptionalAction
+COUNT, NON_NEGATIVE_INT = Number(int, "[1, inf)"), Number(int, "[0, inf)")
+POSITIVE, NON_NEGATIVE = Number(float, "(0, inf)"), Number(float, "[0, inf)")
+# (flag, type: a Number, SWITCH for --x/--no-x, str, or a tuple of choices; default; help) of where a run writes
+# and what it records, both scripts'
+RUN_FLAGS = [
+    ("--exp-name", str, os.path.basename(__file__)[: -len(".py")], "experiment name"),
+    ("--run-dir", str, "runs", "TensorBoard logs go to <run-dir>/<run name>"),
+    ("--run-name", str, None, "run folder name (default: <env>__<exp-name>__<method>__<seed>__<unix time>)"),
+    ("--resume", str, None, "a checkpoint path, or 'auto': the newest valid checkpoint of the same arguments"),
+    ("--save-model", SWITCH, False, "write the final model to <run>/model.pt (for scripts/evaluate.py)"),
+    ("--capture-video", SWITCH, False, "record an episode to <run>/videos/ after update 1, every N and the last"),
+    ("--video-every", COUNT, 200, "updates between videos (--capture-video)"),
+    ("--video-max-steps", COUNT, None, "end a recorded episode after this many steps (default: the whole episode)"),
+    ("--track", SWITCH, False, "also log to Weights & Biases (WANDB_MODE=offline: a local run)"),
+    ("--wandb-project-name", str, "bae-ppo", "Weights & Biases project (--track)"),
+    ("--wandb-entity", str, None, "Weights & Biases team or user (--track)"),
+]
 
 
 def usage_error(message):
@@ -97,178 +422,83 @@ def usage_error(message):
 
 
 def build_parser():
-    p = OneLineErrorParser(
-        prog=PROG,
-        description=__doc__.splitlines()[0],
-        formatter_class=DefaultsOnceFormatter,
+    envs = "dm_control/<domain>-<task>-v0, HalfCheetahBulletEnv-v0, MinitaurBulletEnv-v0, ..."
+    return flag_parser(
+        [
+            ("--env-id", str, "dm_control/cartpole-three_poles-v0", f"gymnasium id: {envs}"),
+            ("--method", METHODS, "bae", "advantage estimator / augmentation baseline"),
+            ("--seed", Number(int, SEED_RANGE), 1, "seed of python, numpy, torch and the environments"),
+            ("--total-timesteps", COUNT, 2_000_000, "environment steps to train for"),
+            ("--num-envs", COUNT, 1, "parallel training environments"),
+            ("--num-steps", COUNT, 2048, "steps per environment per rollout"),
+            ("--num-minibatches", COUNT, 32, "minibatches per epoch"),
+            ("--update-epochs", COUNT, 10, "epochs over each rollout"),
+            ("--learning-rate", POSITIVE, 3e-4, "Adam learning rate"),
+            ("--anneal-lr", SWITCH, True, "anneal the learning rate linearly to 0"),
+            ("--gamma", Number(float, "(0, 1]"), 0.99, "discount factor"),
+            ("--gae-lambda", Number(float, "[0, 1]"), 0.95, "lambda of GAE and BAE"),
+            ("--norm-adv", SWITCH, True, "normalise advantages per minibatch"),
+            ("--clip-coef", POSITIVE, 0.2, "PPO surrogate clipping"),
+            ("--clip-vloss", SWITCH, True, "clip the value loss as PPO does"),
+            ("--ent-coef", NON_NEGATIVE, 0.0, "entropy bonus coefficient"),
+            ("--vf-coef", NON_NEGATIVE, 0.5, "value loss coefficient"),
+            ("--max-grad-norm", POSITIVE, 0.5, "gradient clipping norm"),
+            ("--target-kl", POSITIVE, None, "stop the epochs early past this approximate KL"),
+            (
+                "--aug",
+                str,
+                "amplitude_scale",
+                f"augmentation for bae/rad/drac: {', '.join(augmentations.names(AUG_KIND))}",
+            ),
+            *augmentation_flags(AUG_KIND, METHOD_AUG_DEFAULTS),
+            ("--bae-num-augs", COUNT, 1, "BAE: augmented copies M of the rollout (paper: 1)"),
+            (
+                "--bae-value-target",
+                ("mean", "clean", "original"),
+                "mean",
+                "BAE value target: mean = A_BAE + mean_i V_i, clean = A_BAE + V_0, "
+                "original = A_GAE + mean_i V_i (the authors' code)",
+            ),
+            ("--drac-coef", NON_NEGATIVE, 0.1, "DrAC: weight of the policy and value regularisers"),
+            ("--cuda", SWITCH, False, "train on CUDA when available (the CPU is fast at this size; README: Devices)"),
+            ("--torch-deterministic", SWITCH, True, "torch.backends.cudnn.deterministic"),
+            ("--num-threads", COUNT, 1, "torch CPU threads (1 suits a 64-64 MLP)"),
+            ("--compile", SWITCH, True, "torch.compile the minibatch step (needs a C compiler on a CPU)"),
+            ("--checkpoint-every", NON_NEGATIVE_INT, 50, "checkpoint every N updates (0: only on stop and at the end)"),
+            *RUN_FLAGS,
+        ]
     )
-    p.add_argument(
-        "--env-id",
-        default="dm_control/cartpole-three_poles-v0",
-        help="gymnasium id: dm_control/<domain>-<task>-v0, HalfCheetahBulletEnv-v0, MinitaurBulletEnv-v0, ...",
-    )
-    p.add_argument("--method", default="bae", choices=METHODS, help="advantage estimator / augmentation baseline")
-    p.add_argument(
-        "--seed", type=Number(int, SEED_RANGE), default=1, help="seed of python, numpy, torch and the environments"
-    )
-    p.add_argument(
-        "--total-timesteps", type=Number(int, "[1, inf)"), default=2_000_000, help="environment steps to train for"
-    )
-    p.add_argument("--num-envs", type=Number(int, "[1, inf)"), default=1, help="parallel environments")
-    p.add_argument("--num-steps", type=Number(int, "[1, inf)"), default=2048, help="steps per environment per rollout")
-    p.add_argument("--num-minibatches", type=Number(int, "[1, inf)"), default=32, help="minibatches per epoch")
-    p.add_argument("--update-epochs", type=Number(int, "[1, inf)"), default=10, help="epochs over each rollout")
-    p.add_argument("--learning-rate", type=Number(float, "(0, inf)"), default=3e-4, help="Adam learning rate")
-    p.add_argument(
-        "--anneal-lr",
-        action=argparse.BooleanOptionalAction,
-        default=True,
-        help="anneal the learning rate linearly to 0",
-    )
-    p.add_argument("--gamma", type=Number(float, "(0, 1]"), default=0.99, help="discount factor")
-    p.add_argument("--gae-lambda", type=Number(float, "[0, 1]"), default=0.95, help="lambda of GAE and BAE")
-    p.add_argument(
-        "--norm-adv", action=argparse.BooleanOptionalAction, default=True, help="normalise advantages per minibatch"
-    )
-    p.add_argument("--clip-coef", type=Number(float, "(0, inf)"), default=0.2, help="PPO surrogate clipping")
-    p.add_argument(
-        "--clip-vloss", action=argparse.BooleanOptionalAction, default=True, help="clip the value loss as PPO does"
-    )
-    p.add_argument("--ent-coef", type=Number(float, "[0, inf)"), default=0.0, help="entropy bonus coefficient")
-    p.add_argument("--vf-coef", type=Number(float, "[0, inf)"), default=0.5, help="value loss coefficient")
-    p.add_argument("--max-grad-norm", type=Number(float, "(0, inf)"), default=0.5, help="gradient clipping norm")
-    p.add_argument(
-        "--target-kl",
-        type=Number(float, "(0, inf)"),
-        default=None,
-        help="stop the epochs early past this approximate KL",
-    )
-    p.add_argument(
-        "--aug",
-        default="amplitude_scale",
-        help=f"augmentation for bae/rad/drac: {', '.join(augmentations.names('vector'))}",
-    )
-    p.add_argument(
-        "--aug-low",
-        type=Number(float, "[0, inf)"),
-        default=None,
-        help="amplitude_scale lower bound (default: 0.8 for bae, 0.6 for rad and drac)",
-    )
-    p.add_argument(
-        "--aug-high",
-        type=Number(float, "[0, inf)"),
-        default=None,
-        help="amplitude_scale upper bound (default: 1.4 for bae, 1.2 for rad and drac)",
-    )
-    p.add_argument(
-        "--aug-per-sample",
-        action=argparse.BooleanOptionalAction,
-        default=None,
-        help="amplitude_scale: one factor per observation instead of per element",
-    )
-    p.add_argument(
-        "--aug-std",
-        type=Number(float, "[0, inf)"),
-        default=None,
-        help="gaussian_noise standard deviation; unset means 0.1",
-    )
-    p.add_argument(
-        "--bae-num-augs",
-        type=Number(int, "[1, inf)"),
-        default=1,
-        help="BAE: augmented copies M of the rollout (paper: 1)",
-    )
-    p.add_argument(
-        "--bae-value-target",
-        default="mean",
-        choices=("mean", "clean", "original"),
-        help="BAE value target: mean = A_BAE + mean_i V_i; clean = A_BAE + V_0; "
-        "original = A_GAE + mean_i V_i (the authors' released code)",
-    )
-    p.add_argument(
-        "--drac-coef",
-        type=Number(float, "[0, inf)"),
-        default=0.1,
-        help="DrAC: weight of the policy and value regularisers",
-    )
-    p.add_argument(
-        "--cuda",
-        action=argparse.BooleanOptionalAction,
-        default=False,
-        help="train on CUDA when available; off by default: one environment and a 64-64 MLP train fast on "
-        "the CPU, and the CUDA path (compiled with CUDA graphs) has never been run",
-    )
-    p.add_argument(
-        "--torch-deterministic",
-        action=argparse.BooleanOptionalAction,
-        default=True,
-        help="torch.backends.cudnn.deterministic",
-    )
-    p.add_argument(
-        "--num-threads", type=Number(int, "[1, inf)"), default=1, help="torch CPU threads (1 suits a 64-64 MLP)"
-    )
-    p.add_argument(
-        "--compile",
-        action=argparse.BooleanOptionalAction,
-        default=True,
-        help="torch.compile the minibatch step (needs a C compiler on a CPU; inductor caches the "
-        "compiled code, so later runs start faster); --no-compile runs it eagerly",
-    )
-    p.add_argument("--exp-name", default=os.path.basename(__file__)[: -len(".py")], help="experiment name")
-    p.add_argument("--run-dir", default="runs", help="TensorBoard logs go to <run-dir>/<run name>")
-    p.add_argument(
-        "--run-name", default=None, help="run folder name (default: <env>__<exp-name>__<method>__<seed>__<unix time>)"
-    )
-    p.add_argument(
-        "--checkpoint-every",
-        type=Number(int, "[0, inf)"),
-        default=50,
-        help="write a checkpoint every N updates into <run>/checkpoints (0: only on stop and at the end)",
-    )
-    p.add_argument(
-        "--resume",
-        default=None,
-        help="'auto': continue the newest valid checkpoint of a run with the same arguments "
-        "(start afresh if none, refused if the --run-name folder holds conflicting ones); or a checkpoint path",
-    )
-    p.add_argument(
-        "--save-model",
-        action=argparse.BooleanOptionalAction,
-        default=False,
-        help="write the final model to <run>/model.pt (for scripts/evaluate.py)",
-    )
-    p.add_argument(
-        "--capture-video",
-        action=argparse.BooleanOptionalAction,
-        default=False,
-        help="record an episode of the current policy to <run>/videos/update_<N>.mp4 after update 1, "
-        "every --video-every updates and after the last, on an environment of its own",
-    )
-    p.add_argument(
-        "--video-every", type=Number(int, "[1, inf)"), default=200, help="updates between videos (--capture-video)"
-    )
-    p.add_argument(
-        "--video-max-steps",
-        type=Number(int, "[1, inf)"),
-        default=None,
-        help="end a recorded episode after this many steps (default: the whole episode)",
-    )
-    p.add_argument(
-        "--track",
-        action=argparse.BooleanOptionalAction,
-        default=False,
-        help="also log to Weights & Biases (TensorBoard synced, hyperparameters as config); "
-        "WANDB_MODE=offline writes a local run for `wandb sync`",
-    )
-    p.add_argument("--wandb-project-name", default="bae-ppo", help="Weights & Biases project (--track)")
-    p.add_argument("--wandb-entity", default=None, help="Weights & Biases team or user (--track)")
+
+
+def flag_parser(flags):
+    """The parser of a table of (flag, type, default, help)."""
+    p = OneLineErrorParser(prog=PROG, description=__doc__.splitlines()[0], formatter_class=DefaultsOnceFormatter)
+    for flag, kind, default, text in flags:
+        how = {"action": SWITCH} if kind is SWITCH else {"choices": kind} if isinstance(kind, tuple) else {"type": kind}
+        p.add_argument(flag, default=default, help=text, **how)
     return p
+
+
+def augmentation_flags(kind, method_defaults):
+    """(flag, type, default, help) of --aug-<parameter> for every parameter of this kind's augmentations, with
+    augmentations.py's defaults (method_defaults: a method's own); unset until parse_args fills in --aug's."""
+    defaults = {}  # {parameter: {augmentation: default}}
+    for name in augmentations.names(kind):
+        for param, default in augmentations.defaults(name).items():
+            defaults.setdefault(param, {})[name] = default
+    flags = []
+    for param, by_aug in defaults.items():
+        example, bounds = next(iter(by_aug.values())), augmentations.PARAMETER_BOUNDS.get(param, "[0, inf)")
+        text = ", ".join(f"{default} for {name}" for name, default in by_aug.items())
+        text += "".join(f"; {method}: {own[param]}" for method, own in method_defaults.items() if param in own)
+        kind_of = SWITCH if isinstance(example, bool) else Number(type(example), bounds)
+        flags.append((f"--aug-{param.replace('_', '-')}", kind_of, None, f"--aug's {param} (default: {text})"))
+    return flags
 
 
 def parse_args(argv=None):
     p = build_parser()
     args = p.parse_args(argv)
-
     if args.track and importlib.util.find_spec("wandb") is None:
         p.error("--track needs Weights & Biases, which is not installed: pip install wandb")
     if args.capture_video:
@@ -277,7 +507,13 @@ def parse_args(argv=None):
     if args.env_id not in gym.registry:
         close = difflib.get_close_matches(args.env_id, list(gym.registry), n=3)
         p.error(f"unknown environment id '{args.env_id}'" + (f"; did you mean {' or '.join(close)}?" if close else ""))
+    derive_sizes(p, args)
+    resolve_augmentation(p, args, AUG_KIND, METHOD_AUG_DEFAULTS)
+    return args
 
+
+def derive_sizes(p, args):
+    """Batch, minibatch and update counts from the flags; one error line where they do not fit."""
     args.batch_size = args.num_envs * args.num_steps
     if args.batch_size % args.num_minibatches:
         p.error(
@@ -288,300 +524,37 @@ def parse_args(argv=None):
         p.error(f"--total-timesteps {args.total_timesteps} is less than one rollout ({args.batch_size} steps)")
     args.minibatch_size = args.batch_size // args.num_minibatches
     args.num_iterations = args.total_timesteps // args.batch_size
+
+
+def resolve_augmentation(p, args, kind, method_defaults):
+    """Check --aug and its parameter flags and fill in the defaults of the parameters it takes (the others stay
+    unset); one error line for a flag it does not take, an unordered range or parameters it cannot run with."""
     try:
-        augmentations.make(args.aug, "vector")
+        augmentations.make(args.aug, kind)
     except ValueError as e:
         p.error(str(e))
+    takes = augmentations.defaults(args.aug)
     flag = lambda param: "--aug-" + param.replace("_", "-")  # noqa: E731
-    for param in ("low", "high", "per_sample", "std"):  # a flag the augmentation does not take would do nothing
-        if getattr(args, f"aug_{param}") is not None and param not in augmentations.parameters(args.aug):
-            p.error(
-                f"{flag(param)} does not apply to --aug {args.aug} "
-                f"(it takes: {', '.join(map(flag, augmentations.parameters(args.aug)))})"
-            )
-    low, high = DEFAULT_AUG_RANGE[args.method]
-    args.aug_low = low if args.aug_low is None else args.aug_low
-    args.aug_high = high if args.aug_high is None else args.aug_high
-    args.aug_per_sample = bool(args.aug_per_sample)
-    args.aug_std = 0.1 if args.aug_std is None else args.aug_std
-    if args.aug_low > args.aug_high:
-        p.error(f"--aug-low {args.aug_low} is above --aug-high {args.aug_high}")
-    return args
-
-
-# Checkpoints
-
-# Arguments that may change when a run is resumed; every other one must match.
-RESUMABLE_CHANGES = {
-    "resume",
-    "run_name",
-    "run_dir",
-    "checkpoint_every",
-    "save_model",
-    "cuda",
-    "num_threads",
-    "git_commit",
-    "track",
-    "wandb_project_name",
-    "wandb_entity",
-    "capture_video",
-    "video_every",
-    "video_max_steps",
-} | {"compile"}  # this script's own: how the same update runs
-
-
-class CheckpointError(Exception):
-    pass
-
-
-def git_commit():
-    """The commit of this file's checkout, with '-dirty' if tracked files changed; None outside git."""
-
-    def git(*command):
-        return subprocess.run(
-            ["git", "-C", os.path.dirname(os.path.abspath(__file__)), *command],
-            capture_output=True,
-            text=True,
-            check=True,
-        ).stdout.strip()
-
+    for param in {param for name in augmentations.names(kind) for param in augmentations.parameters(name)}:
+        if getattr(args, f"aug_{param}") is not None and param not in takes:
+            taken = ", ".join(map(flag, takes)) or "nothing"
+            p.error(f"{flag(param)} does not apply to --aug {args.aug} (it takes: {taken})")
+    for param, default in takes.items():
+        if getattr(args, f"aug_{param}") is None:
+            setattr(args, f"aug_{param}", method_defaults.get(args.method, {}).get(param, default))
+    for low, high in augmentations.ORDERED_PARAMETERS:
+        if low in takes and getattr(args, f"aug_{low}") > getattr(args, f"aug_{high}"):
+            p.error(f"{flag(low)} {getattr(args, f'aug_{low}')} is above {flag(high)} {getattr(args, f'aug_{high}')}")
+    probe = torch.zeros((2, 64, 64, 3), dtype=torch.uint8) if kind == "image" else torch.ones((2, 3))
     try:
-        return git("rev-parse", "HEAD") + ("-dirty" if git("status", "--porcelain", "--untracked-files=no") else "")
-    except (OSError, subprocess.CalledProcessError):
-        return None
+        augmentations.make(args.aug, kind, **augmentation_params(args))(probe, torch.Generator().manual_seed(0))
+    except (ValueError, RuntimeError) as e:
+        p.error(f"--aug {args.aug} cannot run with {augmentation_params(args)}: {e}".splitlines()[0])
 
 
-def save_atomically(obj, path, on_failure=""):
-    """Write to a temporary file, then rename: a kill never leaves a half-written file. A write that fails (a
-    full disk) removes the temporary file and exits with one line, ending with on_failure."""
-    data = io.BytesIO()
-    torch.save(obj, data)  # in memory first: torch's file writer reports a full disk as an iostream error
-    tmp = f"{path}.tmp"
-    try:
-        with open(tmp, "wb") as f:
-            f.write(data.getbuffer())
-        os.replace(tmp, path)
-    except OSError as e:
-        with contextlib.suppress(OSError):
-            os.remove(tmp)
-        raise SystemExit(f"{PROG}: error: could not write {path}: {e.strerror}{on_failure}") from None
-
-
-# Besides tensors and plain containers, checkpoints and models hold numpy arrays and scalars (normalisation
-# statistics, numpy's RNG state). Loading allows these types and nothing else: a file that would run code is refused.
-NUMPY_TYPES = [
-    np.core.multiarray._reconstruct,
-    np.core.multiarray.scalar,
-    np.ndarray,
-    np.dtype,
-    *(type(np.dtype(t)) for t in (np.float64, np.float32, np.uint32, np.int64)),
-]
-
-
-def names_a_callable(path):
-    """Whether the pickle of a file (torch's zip format, or a bare or legacy pickle), read as far as it parses,
-    names a callable to import: what a file that runs code on load must do."""
-    ops = set()
-    try:
-        if zipfile.is_zipfile(path):
-            with zipfile.ZipFile(path) as archive:
-                data = archive.read(next(n for n in archive.namelist() if n.endswith("data.pkl")))
-        else:
-            with open(path, "rb") as f:
-                data = f.read()
-        for op, _, _ in pickletools.genops(data):
-            ops.add(op.name)
-    except Exception:  # read up to where it stops parsing
-        pass
-    return bool({"GLOBAL", "STACK_GLOBAL", "INST", "OBJ"} & ops)
-
-
-def load_checkpoint(path):
-    """A checkpoint or model file, loaded without running code (weights_only); bad ones raise CheckpointError
-    with what the file is and what to pass instead."""
-    if os.path.isdir(path):
-        raise CheckpointError(f"{path} is a folder: pass a file in it, such as <run>/checkpoints/update_<N>.pt")
-    if not os.path.exists(path):
-        raise CheckpointError(f"{path}: no such file")
-    try:
-        with torch.serialization.safe_globals(NUMPY_TYPES):
-            saved = torch.load(path, map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError as e:
-        if "Unsupported global" in str(e) or names_a_callable(path):
-            raise CheckpointError(
-                f"{path} holds objects other than tensors, numpy arrays and plain containers: "
-                "refused, loading it could run code"
-            ) from None
-        raise CheckpointError(f"checkpoint {path} is truncated or corrupt ({type(e).__name__})") from None
-    except Exception as e:
-        raise CheckpointError(f"checkpoint {path} is truncated or corrupt ({type(e).__name__})") from None
-    if not isinstance(saved, dict) or not isinstance(saved.get("args"), dict) or "agent" not in saved:
-        raise CheckpointError(f"{path} is not a checkpoint or model of these scripts (no arguments and agent in it)")
-    return saved
-
-
-def argument_conflicts(saved, current):
-    """The flags that differ from the checkpoint's and may not. The budget may: with a constant learning rate
-    nothing depends on it, so a run continued to a larger --total-timesteps is the run started with it."""
-    derived = {"batch_size", "minibatch_size", "num_iterations"}  # they follow from the flags compared
-    changeable = RESUMABLE_CHANGES | derived | (set() if current["anneal_lr"] else {"total_timesteps"})
-    return [
-        f"--{k.replace('_', '-')} {current[k]} (checkpoint: {saved.get(k)}"
-        + ("; --anneal-lr makes the schedule depend on it)" if k == "total_timesteps" else ")")
-        for k in sorted(current)
-        if k not in changeable and saved.get(k) != current[k]
-    ]
-
-
-def find_checkpoint(args):
-    """The checkpoint to resume and its path: --resume PATH, or for 'auto' the newest valid one under
-    --run-dir (of --run-name if given) whose arguments match; (None, None) when there is none."""
-    current = vars(args)
-    if args.resume != "auto":
-        checkpoint = load_checkpoint(args.resume)
-        if "iteration" not in checkpoint:
-            raise CheckpointError(
-                f"{args.resume} is a final model (--save-model), not a checkpoint: resume from "
-                "<run>/checkpoints/update_<N>.pt, or with --resume auto"
-            )
-        conflicts = argument_conflicts(checkpoint["args"], current)
-        if conflicts:
-            raise CheckpointError(f"arguments conflict with checkpoint {args.resume}: {'; '.join(conflicts)}")
-        return checkpoint, args.resume
-    pattern = os.path.join(args.run_dir, args.run_name or "*", "checkpoints", "update_*.pt")
-    conflicts = None
-    for path in sorted(glob.glob(pattern), key=os.path.getmtime, reverse=True):
-        try:
-            checkpoint = load_checkpoint(path)
-        except CheckpointError as e:
-            print(f"{e}; trying an older one", file=sys.stderr)
-            continue
-        conflicts = conflicts or argument_conflicts(checkpoint["args"], current)
-        if not argument_conflicts(checkpoint["args"], current):
-            return checkpoint, path
-    if args.run_name is not None and conflicts:  # the named run exists: never start another run in its folder
-        raise CheckpointError(f"arguments conflict with run {args.run_name}'s checkpoints: {'; '.join(conflicts)}")
-    return None, None
-
-
-def resolve_run(args):
-    """The checkpoint to resume (None for a new run); sets the run folder, --run-dir/--run-name where named, else
-    the checkpoint's own, never the folder its arguments name (a copied or renamed run writes where it now is).
-    Bad input exits with one line."""
-    checkpoint = None
-    if args.resume is not None:
-        try:
-            checkpoint, path = find_checkpoint(args)
-        except CheckpointError as e:
-            usage_error(str(e))
-        if checkpoint is not None and args.run_name is None:
-            checkpoints_dir = os.path.dirname(os.path.abspath(path))
-            if os.path.basename(checkpoints_dir) != "checkpoints":
-                usage_error(f"{path} is not in a run's checkpoints folder: name the run to continue with --run-name")
-            args.run_dir, args.run_name = os.path.split(os.path.dirname(checkpoints_dir))
-        if checkpoint is not None:
-            if checkpoint["iteration"] > args.num_iterations:
-                usage_error(
-                    f"the checkpoint is after update {checkpoint['iteration']}, past --total-timesteps "
-                    f"{args.total_timesteps} ({args.num_iterations} updates)"
-                )
-    if args.run_name is None:
-        args.run_name = (
-            f"{args.env_id.replace('/', '-')}__{args.exp_name}__{args.method}__{args.seed}__{int(time.time())}"
-        )
-    return checkpoint
-
-
-def writable_run_folder(args):
-    """<run-dir>/<run name>; one error line where it cannot be created or written, checked before any env is
-    built (and removed again if new: a run refused later leaves nothing)."""
-    run_path = os.path.join(args.run_dir, args.run_name)
-    new = not os.path.exists(run_path)
-    try:
-        os.makedirs(run_path, exist_ok=True)
-        with tempfile.TemporaryFile(dir=run_path) as f:  # room for the first logs, or a full disk now
-            f.write(bytes(1 << 16))
-            f.flush()
-    except OSError as e:
-        usage_error(f"cannot write the run folder {run_path}: {e.strerror}")
-    if new:
-        os.rmdir(run_path)
-    return run_path
-
-
-def rng_states(device, aug_generator):
-    """The state of every random number generator both scripts draw from."""
-    return {
-        "python": random.getstate(),
-        "numpy": np.random.get_state(),
-        "torch": torch.get_rng_state(),
-        "cuda": torch.cuda.get_rng_state_all() if device.type == "cuda" else None,
-        "aug": aug_generator.get_state(),
-    }
-
-
-def restore_rng_states(states, device, aug_generator):
-    random.setstate(states["python"])
-    np.random.set_state(states["numpy"])
-    torch.set_rng_state(states["torch"])
-    if device.type == "cuda" and states["cuda"] is not None:
-        torch.cuda.set_rng_state_all(states["cuda"])
-    aug_generator.set_state(states["aug"])
-
-
-def announce_resume(checkpoint, run_path, args):
-    print(
-        f"resuming {run_path} after update {checkpoint['iteration']} (step {checkpoint['global_step']}); "
-        f"the environments start fresh episodes"
-    )
-    if checkpoint["args"].get("git_commit") != args.git_commit:
-        print(
-            f"warning: the checkpoint was written by commit {checkpoint['args'].get('git_commit')}, "
-            f"this code is {args.git_commit}",
-            file=sys.stderr,
-        )
-
-
-def write_checkpoint(checkpoint_dir, iteration, state, writer):
-    """state as <checkpoint_dir>/update_<iteration>.pt once the logs it covers are on disk; keeps the newest
-    two (the older is the fallback if the newest is damaged). Returns its path."""
-    os.makedirs(checkpoint_dir, exist_ok=True)
-    writer.flush()
-    path = os.path.join(checkpoint_dir, f"update_{iteration:06d}.pt")
-    previous = sorted(glob.glob(os.path.join(checkpoint_dir, "update_*.pt")))
-    save_atomically(state, path, f"; the last good checkpoint is {previous[-1] if previous else 'none'}")
-    for old in sorted(glob.glob(os.path.join(checkpoint_dir, "update_*.pt")))[:-2]:
-        os.remove(old)
-    return path
-
-
-def training_state(args, iteration, global_step, agent, adam_state, envs, aug_generator, action_rng, recent_returns):
-    """What a checkpoint holds: everything a resumed run continues from."""
-    return {
-        "args": vars(args),
-        "iteration": iteration,
-        "global_step": global_step,
-        "agent": agent.state_dict(),
-        "adam": adam_state,
-        "obs_rms": dict(vars(envs.obs_rms)),
-        "return_rms": dict(vars(envs.return_rms)),
-        "rng": {**rng_states(adam_state["step"].device, aug_generator), "action": action_rng.bit_generator.state},
-        "recent_returns": list(recent_returns),
-    }
-
-
-def restore_training_state(checkpoint, agent, adam_state, envs, aug_generator, action_rng, recent_returns):
-    """Put a checkpoint's state (training_state) back into a new run's objects, in place."""
-    agent.load_state_dict(checkpoint["agent"])
-    for name in ("exp_avg", "exp_avg_sq"):
-        for tensor, saved in zip(adam_state[name], checkpoint["adam"][name]):
-            tensor.copy_(saved)
-    adam_state["step"].copy_(checkpoint["adam"]["step"])
-    vars(envs.obs_rms).update(checkpoint["obs_rms"])
-    vars(envs.return_rms).update(checkpoint["return_rms"])
-    restore_rng_states(checkpoint["rng"], adam_state["step"].device, aug_generator)
-    action_rng.bit_generator.state = checkpoint["rng"]["action"]
-    recent_returns.extend(checkpoint["recent_returns"])
+def augmentation_params(args):
+    """--aug's parameters, from their flags."""
+    return {param: getattr(args, f"aug_{param}") for param in augmentations.parameters(args.aug)}
 
 
 # Environments
@@ -657,7 +630,80 @@ def make_env(env_id, render_mode=None, render_kwargs=None):
     return thunk
 
 
-# Videos (--capture-video): a render environment of their own, so the training stream is untouched.
+class RunningMeanStd:
+    """Mean and variance of a stream of batches [B, ...] (Chan et al.'s parallel update)."""
+
+    def __init__(self, shape=()):
+        self.mean = np.zeros(shape)
+        self.var = np.ones(shape)
+        self.count = 1e-4
+
+    def update(self, batch):
+        n = len(batch)
+        batch_mean = batch.sum(0) / n
+        batch_var = np.square(batch - batch_mean).sum(0) / n  # np.var's overhead is most of a step
+        delta = batch_mean - self.mean
+        total = self.count + n
+        m2 = self.var * self.count + batch_var * n + np.square(delta) * self.count * n / total
+        self.mean = self.mean + delta * n / total
+        self.var = m2 / total
+        self.count = total
+
+
+def normalize(obs, mean, var, clip=10.0, epsilon=1e-8):
+    """Observations normalised by running statistics (mean, var) and clipped to [-clip, clip], as float32: what
+    the agent sees, in training (NormalizeObservationReward) and in scripts/evaluate.py."""
+    return np.clip((obs - mean) / np.sqrt(var + epsilon), -clip, clip).astype(np.float32)
+
+
+class NormalizeObservationReward(gym.vector.VectorWrapper):
+    """Observations and rewards normalised by running statistics shared by all envs, then clipped, as
+    CleanRL's wrapper stack does (rewards by the std of the discounted return).
+
+    One wrapper instead of gymnasium's four: their per-step cost halved our SPS, and gymnasium's vector
+    observation wrappers refuse SAME_STEP autoreset.
+    """
+
+    def __init__(self, env, gamma, clip=10.0, epsilon=1e-8):
+        super().__init__(env)
+        self.gamma, self.clip, self.epsilon = gamma, clip, epsilon
+        self.obs_rms = RunningMeanStd(env.single_observation_space.shape)
+        self.return_rms = RunningMeanStd()
+        self.discounted_return = np.zeros(env.num_envs)
+
+    def update_and_normalize(self, obs):
+        self.obs_rms.update(obs)
+        return self.normalized(obs)
+
+    def normalized(self, obs):
+        """obs normalised by the current statistics, which it leaves unchanged."""
+        return normalize(obs, self.obs_rms.mean, self.obs_rms.var, self.clip, self.epsilon)
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self.discounted_return[:] = 0
+        return self.update_and_normalize(obs), info
+
+    def step(self, actions):
+        obs, reward, terminated, truncated, info = self.env.step(actions)
+        self.discounted_return = self.discounted_return * self.gamma + reward
+        self.return_rms.update(self.discounted_return)
+        self.discounted_return[terminated | truncated] = 0  # SAME_STEP: the next step starts a new episode
+        reward = np.clip(reward / np.sqrt(self.return_rms.var + self.epsilon), -self.clip, self.clip)
+        return self.update_and_normalize(obs), reward, terminated, truncated, info
+
+
+def make_vector_env(env_id, num_envs, gamma):
+    """SAME_STEP autoreset: the step that ends an episode returns the next episode's first observation, so
+    every stored step is a real transition."""
+    envs = gym.vector.SyncVectorEnv(
+        [make_env(env_id) for _ in range(num_envs)], autoreset_mode=gym.vector.AutoresetMode.SAME_STEP
+    )
+    if not isinstance(envs.single_action_space, gym.spaces.Box):
+        envs.close()
+        usage_error(f"{env_id} has no continuous (Box) action space")
+    envs = gym.wrappers.vector.RecordEpisodeStatistics(envs)  # raw returns, before normalisation
+    return NormalizeObservationReward(envs, gamma)
 
 
 VIDEO_SIZE = (480, 480)  # (width, height): large enough to see a gait
@@ -668,9 +714,9 @@ DMC_VIDEO_CAMERA = {"quadruped": 2, "cartpole": -1}
 
 
 def make_render_env(env_id):
-    """One environment that renders rgb_array frames, headless, with a camera on the agent: DeepMind Control
-    through MuJoCo's EGL (MUJOCO_GL=egl, set in main), PyBullet through its CPU renderer (its camera follows
-    the robot); one error line if it cannot."""
+    """One environment that renders rgb_array frames for videos, headless, with a camera on the agent:
+    DeepMind Control through MuJoCo's EGL (MUJOCO_GL=egl, set by parse_args), PyBullet through its CPU
+    renderer (its camera follows the robot); one error line if it cannot."""
     try:
         with warnings.catch_warnings():  # imageio-ffmpeg 0.3 imports pkg_resources
             warnings.simplefilter("ignore")
@@ -694,22 +740,24 @@ def make_render_env(env_id):
     return env
 
 
+def video_policy(agent, envs, seed, iteration):
+    """The current policy for a video: sampled with a generator of its own, observations normalised by the
+    frozen training statistics, actions clipped to the bounds."""
+    actor, rng = NumpyActor(agent), np.random.default_rng([seed, iteration])
+    low, high = envs.single_action_space.low, envs.single_action_space.high
+    return lambda obs: np.clip(actor.sample(envs.normalized(obs[None]), rng)[0], low, high)
+
+
 def record_episode(env, policy, path, seed, max_steps=None):
-    """One episode of policy (observation -> action) on env, every frame from the reset on, as an MP4
-    at path (H.264 through imageio-ffmpeg's ffmpeg; written to a temporary name, then renamed).
-    Returns (return, frames)."""
+    """One episode of policy (observation -> action) on env, every frame from the reset on, as an MP4 at path
+    (H.264 through imageio-ffmpeg's ffmpeg; written to a temporary name, then renamed). Returns (return, frames)."""
     import imageio_ffmpeg
 
     tmp = f"{path}.tmp.mp4"
     obs, _ = env.reset(seed=seed)
     frame = np.ascontiguousarray(env.render())
-    video = imageio_ffmpeg.write_frames(
-        tmp,
-        (frame.shape[1], frame.shape[0]),
-        fps=env.metadata.get("render_fps") or 30,
-        macro_block_size=1,
-        ffmpeg_log_level="error",
-    )
+    fps = env.metadata.get("render_fps") or 30
+    video = imageio_ffmpeg.write_frames(tmp, frame.shape[1::-1], fps=fps, macro_block_size=1, ffmpeg_log_level="error")
     video.send(None)
     video.send(frame)
     total, steps, done = 0.0, 0, False
@@ -722,136 +770,254 @@ def record_episode(env, policy, path, seed, max_steps=None):
     return total, steps + 1
 
 
-class RunningMeanStd:
-    """Mean and variance of a stream of batches [B, ...] (Chan et al.'s parallel update)."""
+# Checkpoints
 
-    def __init__(self, shape=()):
-        self.mean = np.zeros(shape)
-        self.var = np.ones(shape)
-        self.count = 1e-4
-
-    def update(self, batch):
-        n = len(batch)
-        batch_mean = batch.sum(0) / n
-        batch_var = np.square(batch - batch_mean).sum(0) / n  # np.var's overhead is most of a step
-        delta = batch_mean - self.mean
-        total = self.count + n
-        m2 = self.var * self.count + batch_var * n + np.square(delta) * self.count * n / total
-        self.mean = self.mean + delta * n / total
-        self.var = m2 / total
-        self.count = total
-
-
-class NormalizeObservationReward(gym.vector.VectorWrapper):
-    """Observations and rewards normalised by running statistics shared by all envs, then
-    clipped, as CleanRL's wrapper stack does (rewards by the std of the discounted return).
-
-    One wrapper instead of gymnasium's four: their per-step cost halved our SPS, and
-    gymnasium's vector observation wrappers refuse SAME_STEP autoreset.
-    """
-
-    def __init__(self, env, gamma, clip=10.0, epsilon=1e-8):
-        super().__init__(env)
-        self.gamma, self.clip, self.epsilon = gamma, clip, epsilon
-        self.obs_rms = RunningMeanStd(env.single_observation_space.shape)
-        self.return_rms = RunningMeanStd()
-        self.discounted_return = np.zeros(env.num_envs)
-
-    def normalize_obs(self, obs):
-        self.obs_rms.update(obs)
-        return self.normalized(obs)
-
-    def normalized(self, obs):
-        """obs normalised by the current statistics, which it leaves unchanged."""
-        normalised = (obs - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + self.epsilon)
-        return np.clip(normalised, -self.clip, self.clip).astype(np.float32)
-
-    def reset(self, **kwargs):
-        obs, info = self.env.reset(**kwargs)
-        self.discounted_return[:] = 0
-        return self.normalize_obs(obs), info
-
-    def step(self, actions):
-        obs, reward, terminated, truncated, info = self.env.step(actions)
-        self.discounted_return = self.discounted_return * self.gamma + reward
-        self.return_rms.update(self.discounted_return)
-        self.discounted_return[terminated | truncated] = 0  # SAME_STEP: the next step starts a new episode
-        reward = np.clip(reward / np.sqrt(self.return_rms.var + self.epsilon), -self.clip, self.clip)
-        return self.normalize_obs(obs), reward, terminated, truncated, info
+# Arguments that may change when a run is resumed (where it writes, what it records, how fast the same update
+# runs); every other one must match.
+RESUMABLE_CHANGES = set(
+    "resume run_name run_dir checkpoint_every save_model cuda num_threads git_commit track wandb_project_name "
+    "wandb_entity capture_video video_every video_max_steps".split()
+) | {"compile"}  # this script's own
+# Besides tensors and plain containers, checkpoints and models hold numpy arrays and scalars (normalisation
+# statistics, numpy's RNG state). Loading allows these types and nothing else: a file that would run code is refused.
+NUMPY_TYPES = [
+    np.core.multiarray._reconstruct,
+    np.core.multiarray.scalar,
+    np.ndarray,
+    np.dtype,
+    *(type(np.dtype(t)) for t in (np.float64, np.float32, np.uint32, np.int64)),
+]
 
 
-def make_vector_env(env_id, num_envs, gamma):
-    """SAME_STEP autoreset: the step that ends an episode returns the next episode's
-    first observation, so every stored step is a real transition."""
-    envs = gym.vector.SyncVectorEnv(
-        [make_env(env_id) for _ in range(num_envs)], autoreset_mode=gym.vector.AutoresetMode.SAME_STEP
+class CheckpointError(Exception):
+    pass
+
+
+def git_commit():
+    """The commit of this file's checkout, with '-dirty' if tracked files changed; None outside git."""
+
+    def git(*command):
+        folder = os.path.dirname(os.path.abspath(__file__))
+        return subprocess.run(
+            ["git", "-C", folder, *command], capture_output=True, text=True, check=True
+        ).stdout.strip()
+
+    try:
+        return git("rev-parse", "HEAD") + ("-dirty" if git("status", "--porcelain", "--untracked-files=no") else "")
+    except (OSError, subprocess.CalledProcessError):
+        return None
+
+
+def save_atomically(obj, path, on_failure=""):
+    """Write to a temporary file, then rename: a kill never leaves a half-written file. A write that fails (a
+    full disk) removes the temporary file and exits with one line, ending with on_failure."""
+    data = io.BytesIO()
+    torch.save(obj, data)  # in memory first: torch's file writer reports a full disk as an iostream error
+    tmp = f"{path}.tmp"
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data.getbuffer())
+        os.replace(tmp, path)
+    except OSError as e:
+        with contextlib.suppress(OSError):
+            os.remove(tmp)
+        raise SystemExit(f"{PROG}: error: could not write {path}: {e.strerror}{on_failure}") from None
+
+
+def names_a_callable(path):
+    """Whether the pickle of a file (torch's zip format, or a bare or legacy pickle), read as far as it parses,
+    names a callable to import: what a file that runs code on load must do."""
+    ops = set()
+    try:
+        if zipfile.is_zipfile(path):
+            with zipfile.ZipFile(path) as archive:
+                data = archive.read(next(n for n in archive.namelist() if n.endswith("data.pkl")))
+        else:
+            with open(path, "rb") as f:
+                data = f.read()
+        for op, _, _ in pickletools.genops(data):
+            ops.add(op.name)
+    except Exception:  # read up to where it stops parsing
+        pass
+    return bool({"GLOBAL", "STACK_GLOBAL", "INST", "OBJ"} & ops)
+
+
+def load_checkpoint(path):
+    """A checkpoint or model file, loaded without running code (weights_only); bad ones raise CheckpointError
+    with what the file is and what to pass instead."""
+    if os.path.isdir(path):
+        raise CheckpointError(f"{path} is a folder: pass a file in it, such as <run>/checkpoints/update_<N>.pt")
+    if not os.path.exists(path):
+        raise CheckpointError(f"{path}: no such file")
+    try:
+        with torch.serialization.safe_globals(NUMPY_TYPES):
+            saved = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:
+        if isinstance(e, pickle.UnpicklingError) and ("Unsupported global" in str(e) or names_a_callable(path)):
+            raise CheckpointError(
+                f"{path} holds objects other than tensors, numpy arrays and plain containers: "
+                "refused, loading it could run code"
+            ) from None
+        raise CheckpointError(f"checkpoint {path} is truncated or corrupt ({type(e).__name__})") from None
+    if not isinstance(saved, dict) or not isinstance(saved.get("args"), dict) or "agent" not in saved:
+        raise CheckpointError(f"{path} is not a checkpoint or model of these scripts (no arguments and agent in it)")
+    return saved
+
+
+def argument_conflicts(saved, current):
+    """The flags that differ from the checkpoint's and may not. The budget may: with a constant learning rate
+    nothing depends on it, so a run continued to a larger --total-timesteps is the run started with it."""
+    derived = {"batch_size", "minibatch_size", "num_iterations"}  # they follow from the flags compared
+    changeable = RESUMABLE_CHANGES | derived | (set() if current["anneal_lr"] else {"total_timesteps"})
+    return [
+        f"--{k.replace('_', '-')} {current[k]} (checkpoint: {saved.get(k)}"
+        + ("; --anneal-lr makes the schedule depend on it)" if k == "total_timesteps" else ")")
+        for k in sorted(current)
+        if k not in changeable and saved.get(k) != current[k]
+    ]
+
+
+def find_checkpoint(args):
+    """The checkpoint to resume and its path: --resume PATH, or for 'auto' the newest valid one under
+    --run-dir (of --run-name if given) whose arguments match; (None, None) when there is none."""
+    current = vars(args)
+    if args.resume != "auto":
+        checkpoint = load_checkpoint(args.resume)
+        if "iteration" not in checkpoint:
+            raise CheckpointError(
+                f"{args.resume} is a final model (--save-model), not a checkpoint: resume from "
+                "<run>/checkpoints/update_<N>.pt, or with --resume auto"
+            )
+        conflicts = argument_conflicts(checkpoint["args"], current)
+        if conflicts:
+            raise CheckpointError(f"arguments conflict with checkpoint {args.resume}: {'; '.join(conflicts)}")
+        return checkpoint, args.resume
+    pattern = os.path.join(args.run_dir, args.run_name or "*", "checkpoints", "update_*.pt")
+    conflicts = None
+    for path in sorted(glob.glob(pattern), key=os.path.getmtime, reverse=True):
+        try:
+            checkpoint = load_checkpoint(path)
+        except CheckpointError as e:
+            print(f"{e}; trying an older one", file=sys.stderr)
+            continue
+        conflicts = conflicts or argument_conflicts(checkpoint["args"], current)
+        if not argument_conflicts(checkpoint["args"], current):
+            return checkpoint, path
+    if args.run_name is not None and conflicts:  # the named run exists: never start another run in its folder
+        raise CheckpointError(f"arguments conflict with run {args.run_name}'s checkpoints: {'; '.join(conflicts)}")
+    return None, None
+
+
+def resolve_run(args):
+    """(checkpoint to resume or None, run dir, run name). The run folder is --run-dir/--run-name where named,
+    else the checkpoint's own, never the folder its arguments name (a copied or renamed run writes where it now
+    is), else a new name. Bad input exits with one line."""
+    checkpoint, run_dir, run_name = None, args.run_dir, args.run_name
+    if args.resume is not None:
+        try:
+            checkpoint, path = find_checkpoint(args)
+        except CheckpointError as e:
+            usage_error(str(e))
+    if checkpoint is not None and run_name is None:
+        checkpoints_dir = os.path.dirname(os.path.abspath(path))
+        if os.path.basename(checkpoints_dir) != "checkpoints":
+            usage_error(f"{path} is not in a run's checkpoints folder: name the run to continue with --run-name")
+        run_dir, run_name = os.path.split(os.path.dirname(checkpoints_dir))
+    if checkpoint is not None and checkpoint["iteration"] > args.num_iterations:
+        usage_error(
+            f"the checkpoint is after update {checkpoint['iteration']}, past --total-timesteps "
+            f"{args.total_timesteps} ({args.num_iterations} updates)"
+        )
+    if run_name is None:
+        run_name = f"{args.env_id.replace('/', '-')}__{args.exp_name}__{args.method}__{args.seed}__{int(time.time())}"
+    return checkpoint, run_dir, run_name
+
+
+def writable_run_folder(args):
+    """<run-dir>/<run name>; one error line where it cannot be created or written, checked before any env is
+    built (and removed again if new: a run refused later leaves nothing)."""
+    run_path = os.path.join(args.run_dir, args.run_name)
+    new = not os.path.exists(run_path)
+    try:
+        os.makedirs(run_path, exist_ok=True)
+        with tempfile.TemporaryFile(dir=run_path) as f:  # room for the first logs, or a full disk now
+            f.write(bytes(1 << 16))
+            f.flush()
+    except OSError as e:
+        usage_error(f"cannot write the run folder {run_path}: {e.strerror}")
+    if new:
+        os.rmdir(run_path)
+    return run_path
+
+
+# How a checkpoint reads and restores each kind of state: (type, read, restore). Restored in place: compiled CUDA
+# graphs hold the addresses of Adam's tensors.
+STATE_KINDS = [
+    ((nn.Module, torch.optim.Optimizer), lambda obj: obj.state_dict(), lambda obj, s: obj.load_state_dict(s)),
+    (torch.Generator, lambda obj: obj.get_state(), lambda obj, s: obj.set_state(s)),
+    (np.random.Generator, lambda obj: obj.bit_generator.state, lambda obj, s: setattr(obj.bit_generator, "state", s)),
+    (deque, list, lambda obj, s: obj.extend(s)),
+    (dict, dict, lambda obj, s: [t.copy_(v) for t, v in zip(tensors_of(obj), tensors_of(s))]),  # Adam's
+    (object, lambda obj: dict(vars(obj)), lambda obj, s: vars(obj).update(s)),  # running statistics
+]
+
+
+def tensors_of(state):
+    """The tensors of {name: tensor or list of tensors}, in order."""
+    return [t for value in state.values() for t in (value if isinstance(value, list) else [value])]
+
+
+def checkpoint_state(args, iteration, global_step, stateful, generators):
+    """What a checkpoint holds: the arguments, the progress, the state of stateful's objects and of every random
+    number generator: python's, numpy's, torch's, CUDA's and the script's own (generators)."""
+    read = lambda obj: next(read for kind, read, _ in STATE_KINDS if isinstance(obj, kind))(obj)  # noqa: E731
+    cuda = torch.cuda.get_rng_state_all() if torch.cuda.is_available() and args.cuda else None
+    rng = {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state(), "cuda": cuda}
+    state = {name: read(obj) for name, obj in stateful.items()}
+    rng |= {name: read(generator) for name, generator in generators.items()}
+    return {"args": vars(args), "iteration": iteration, "global_step": global_step, **state, "rng": rng}
+
+
+def restore_state(checkpoint, stateful, generators, run_path, args):
+    """Put a checkpoint's state (checkpoint_state) back into a new run's objects and say so; the first update to
+    run and the step count."""
+    restore = lambda obj, s: next(put for kind, _, put in STATE_KINDS if isinstance(obj, kind))(obj, s)  # noqa: E731
+    for name, obj in stateful.items():
+        restore(obj, checkpoint[name])
+    for name, generator in generators.items():
+        restore(generator, checkpoint["rng"][name])
+    random.setstate(checkpoint["rng"]["python"])
+    np.random.set_state(checkpoint["rng"]["numpy"])
+    torch.set_rng_state(checkpoint["rng"]["torch"])
+    if checkpoint["rng"]["cuda"] is not None and torch.cuda.is_available() and args.cuda:
+        torch.cuda.set_rng_state_all(checkpoint["rng"]["cuda"])
+    resumed, written_by = (
+        f"after update {checkpoint['iteration']} (step {checkpoint['global_step']})",
+        checkpoint["args"].get("git_commit"),
     )
-    if not isinstance(envs.single_action_space, gym.spaces.Box):
-        raise SystemExit(f"ppo_continuous_bae.py: error: {env_id} has no continuous (Box) action space")
-    envs = gym.wrappers.vector.RecordEpisodeStatistics(envs)  # raw returns, before normalisation
-    return NormalizeObservationReward(envs, gamma)
+    print(f"resuming {run_path} {resumed}; the environments start fresh episodes")
+    if written_by != args.git_commit:
+        print(
+            f"warning: the checkpoint was written by commit {written_by}, this code is {args.git_commit}",
+            file=sys.stderr,
+        )
+    return checkpoint["iteration"] + 1, checkpoint["global_step"]
 
 
-# Agent
+def write_checkpoint(checkpoint_dir, iteration, state, writer):
+    """state as <checkpoint_dir>/update_<iteration>.pt once the logs it covers are on disk; keeps the newest
+    two (the older is the fallback if the newest is damaged). Returns its path."""
+    os.makedirs(checkpoint_dir, exist_ok=True)
+    writer.flush()
+    path = os.path.join(checkpoint_dir, f"update_{iteration:06d}.pt")
+    previous = sorted(glob.glob(os.path.join(checkpoint_dir, "update_*.pt")))
+    save_atomically(state, path, f"; the last good checkpoint is {previous[-1] if previous else 'none'}")
+    for old in sorted(glob.glob(os.path.join(checkpoint_dir, "update_*.pt")))[:-2]:
+        os.remove(old)
+    return path
 
 
-def layer_init(layer, std=np.sqrt(2), bias_const=0.0):
-    nn.init.orthogonal_(layer.weight, std)
-    nn.init.constant_(layer.bias, bias_const)
-    return layer
-
-
-def mlp(in_dim, out_dim, out_std):
-    return nn.Sequential(
-        layer_init(nn.Linear(in_dim, 64)),
-        nn.Tanh(),
-        layer_init(nn.Linear(64, 64)),
-        nn.Tanh(),
-        layer_init(nn.Linear(64, out_dim), std=out_std),
-    )
-
-
-class Agent(nn.Module):
-    """Separate 64-64 tanh MLPs for value and Gaussian mean; state-independent log-std."""
-
-    def __init__(self, obs_dim, act_dim):
-        super().__init__()
-        self.critic = mlp(obs_dim, 1, out_std=1.0)
-        self.actor_mean = mlp(obs_dim, act_dim, out_std=0.01)
-        self.actor_logstd = nn.Parameter(torch.zeros(1, act_dim))
-
-    def get_value(self, x):
-        return self.critic(x).squeeze(-1)
-
-    def get_dist(self, x):
-        mean = self.actor_mean(x)
-        return Normal(mean, self.actor_logstd.expand_as(mean).exp(), validate_args=False)
-
-
-class NumpyActor:
-    """A snapshot of the actor for the rollout, in numpy: one observation through the 64-64
-    mean MLP takes numpy a few microseconds, several times less than torch's per-op dispatch
-    costs at this size. Taken afresh before every rollout."""
-
-    def __init__(self, agent):
-        self.layers = [
-            (layer.weight.detach().cpu().numpy().T.copy(), layer.bias.detach().cpu().numpy().copy())
-            for layer in agent.actor_mean
-            if isinstance(layer, nn.Linear)
-        ]
-        self.std = agent.actor_logstd.detach().exp().cpu().numpy()[0]
-
-    def mean(self, obs):
-        (w1, b1), (w2, b2), (w3, b3) = self.layers  # mlp(): Linear, Tanh, Linear, Tanh, Linear
-        return np.tanh(np.tanh(obs @ w1 + b1) @ w2 + b2) @ w3 + b3
-
-    def sample(self, obs, rng):
-        """a ~ N(mean(obs), std^2) for float32 observations [N, D]; float32 actions [N, A]."""
-        mean = self.mean(obs)
-        return mean + self.std * rng.standard_normal(mean.shape, dtype=np.float32)
-
-
-# Rollout and advantages
+# Logging, videos, signals and the finite checks
 
 
 def log_episodes(writer, infos, global_step, recent_returns=None, prefix="charts/"):
@@ -866,187 +1032,113 @@ def log_episodes(writer, infos, global_step, recent_returns=None, prefix="charts
         writer.add_scalar(f"{prefix}episodic_length", infos["episode"]["l"][i], global_step)
 
 
-def rollout_value_sets(agent, clean, args, augment, aug_generator):
-    """Values [M+1, T+1, N] of the rollout's observations clean [T+1, N, D] with the rollout's parameters,
-    one pass: the clean ones, and for BAE those of M augmented copies after them."""
-    T1, N, obs_dim = clean.shape
+def bae_stats_of(args, rewards, value_sets, dones, last_done):
+    """BAE: how far its copies' values and its advantages are from GAE's (advantage.bae_diagnostics)."""
     if args.method != "bae":
-        return agent.get_value(clean)[None]
-    # [method] BAE, Algorithm 1, line 9: M augmented copies of every observation of the rollout, valued in the
-    # same pass as the clean ones. Used nowhere else.
-    copies = augment(clean.expand(args.bae_num_augs, -1, -1, -1).reshape(-1, obs_dim), aug_generator)
-    value_sets = agent.get_value(torch.cat((clean.reshape(-1, obs_dim), copies)))
-    return value_sets.reshape(1 + args.bae_num_augs, T1, N)
-
-
-def advantages_and_returns(args, rewards, value_sets, dones, last_done):
-    """Advantages and value targets [T, N] (Algorithm 1, line 10) from value_sets [M+1, T+1, N], the
-    clean values first and, for BAE, those of the M augmented copies after them."""
-    values, next_value = value_sets[0, :-1], value_sets[0, -1]
-    if args.method != "bae":
-        advantages = gae(rewards, values, dones, next_value, last_done, args.gamma, args.gae_lambda)
-        return advantages, advantages + values
-    # [method] BAE: Eq. 3-5 over the M+1 value sets; the value target by --bae-value-target.
-    advantages = bae(rewards, value_sets[:, :-1], dones, value_sets[:, -1], last_done, args.gamma, args.gae_lambda)
-    if args.bae_value_target == "mean":
-        return advantages, advantages + value_sets[:, :-1].mean(0)
-    if args.bae_value_target == "clean":
-        return advantages, advantages + values
-    gae_advantages = gae(rewards, values, dones, next_value, last_done, args.gamma, args.gae_lambda)
-    return advantages, gae_advantages + value_sets[:, :-1].mean(0)
-
-
-# PPO update, one minibatch: loss, gradients, gradient clipping and Adam in one function, so that
-# torch.compile (--compile) makes them one graph. At 64-64 MLPs the eager update is per-op
-# overhead, not arithmetic: about 1.4 ms per minibatch eager against 0.27 ms compiled here
-# (scripts/bench_continuous.py --minibatch-steps).
-
-
-def ppo_loss(agent, mb, args):
-    """CleanRL's PPO loss on a minibatch dict of [B, ...] tensors, plus DrAC's regularisers."""
-    dist, newvalue = agent.get_dist(mb["obs"]), agent.get_value(mb["obs"])
-    newlogprob = dist.log_prob(mb["actions"]).sum(-1)
-    entropy = dist.entropy().sum(-1)
-    logratio = newlogprob - mb["logprobs"]
-    ratio = logratio.exp()
-
-    mb_advantages = mb["advantages"]
-    if args.norm_adv:
-        mb_advantages = (mb_advantages - mb_advantages.mean()) / (mb_advantages.std() + 1e-8)
-    pg_loss1 = -mb_advantages * ratio
-    pg_loss2 = -mb_advantages * torch.clamp(ratio, 1 - args.clip_coef, 1 + args.clip_coef)
-    pg_loss = torch.max(pg_loss1, pg_loss2).mean()
-
-    if args.clip_vloss:
-        v_loss_unclipped = (newvalue - mb["returns"]) ** 2
-        v_clipped = mb["values"] + torch.clamp(newvalue - mb["values"], -args.clip_coef, args.clip_coef)
-        v_loss_clipped = (v_clipped - mb["returns"]) ** 2
-        v_loss = 0.5 * torch.max(v_loss_unclipped, v_loss_clipped).mean()
-    else:
-        v_loss = 0.5 * ((newvalue - mb["returns"]) ** 2).mean()
-
-    entropy_loss = entropy.mean()
-    loss = pg_loss - args.ent_coef * entropy_loss + v_loss * args.vf_coef
-    stats = {"policy_loss": pg_loss, "value_loss": v_loss, "entropy": entropy_loss}
-
-    if args.method == "drac":  # [method] DrAC's regulariser
-        # G_pi = -log pi(a'|f(s)), a' ~ pi(.|s) (mb["drac_noise"] draws it); G_V = 0.5 (V(f(s)) - sg V(s))^2.
-        sampled = (dist.mean + dist.stddev * mb["drac_noise"]).detach()
-        stats["drac_policy_reg"] = -agent.get_dist(mb["drac_obs"]).log_prob(sampled).sum(-1).mean()
-        stats["drac_value_reg"] = 0.5 * ((agent.get_value(mb["drac_obs"]) - newvalue.detach()) ** 2).mean()
-        loss = loss + args.drac_coef * (stats["drac_policy_reg"] + stats["drac_value_reg"])
-
-    with torch.no_grad():
-        stats["old_approx_kl"] = (-logratio).mean()
-        stats["approx_kl"] = ((ratio - 1) - logratio).mean()
-        stats["clipfrac"] = ((ratio - 1.0).abs() > args.clip_coef).float().mean()
-    stats["loss"] = loss
-    return loss, stats
-
-
-def adam_(params, grads, state, lr, beta1=0.9, beta2=0.999, eps=1e-5):
-    """Adam in place, the update torch.optim.Adam makes (Kingma & Ba 2015, Algorithm 1)."""
-    state["step"] += 1
-    bias_correction1 = 1 - beta1 ** state["step"]
-    bias_correction2_sqrt = (1 - beta2 ** state["step"]).sqrt()
-    for param, grad, exp_avg, exp_avg_sq in zip(params, grads, state["exp_avg"], state["exp_avg_sq"]):
-        exp_avg.lerp_(grad, 1 - beta1)
-        exp_avg_sq.mul_(beta2).addcmul_(grad, grad, value=1 - beta2)
-        param.sub_(lr / bias_correction1 * exp_avg / (exp_avg_sq.sqrt() / bias_correction2_sqrt + eps))
-
-
-def minibatch_step(agent, adam_state, lr, batch, mb_inds, args):
-    """One gradient step on the minibatch mb_inds of batch: PPO loss, gradients, clip_grad_norm_'s
-    scaling to max_grad_norm, Adam."""
-    params = list(agent.parameters())
-    loss, stats = ppo_loss(agent, {name: tensor[mb_inds] for name, tensor in batch.items()}, args)
-    grads = torch.autograd.grad(loss, params)
-    with torch.no_grad():
-        total_norm = torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g) for g in grads]))
-        clip = torch.clamp(args.max_grad_norm / (total_norm + 1e-6), max=1.0)
-        adam_(params, [g * clip for g in grads], adam_state, lr)
-    return {name: value.detach() for name, value in stats.items()}
-
-
-def compile_minibatch_step(device):
-    """minibatch_step as one graph: on CUDA replayed as a CUDA graph, on a CPU with its kernels
-    called from C++ rather than Python (cpp_wrapper)."""
-    torch._dynamo.config.trace_autograd_ops = True  # torch.autograd.grad inside the graph
-    if device.type == "cuda":
-        return torch.compile(minibatch_step, mode="reduce-overhead")
-    return torch.compile(minibatch_step, options={"cpp_wrapper": True})
-
-
-def new_adam_state(agent):
-    return {
-        "step": torch.zeros((), device=agent.actor_logstd.device),
-        "exp_avg": [torch.zeros_like(p) for p in agent.parameters()],
-        "exp_avg_sq": [torch.zeros_like(p) for p in agent.parameters()],
-    }
-
-
-def epoch_batch(batch, args, augment, aug_generator):
-    """The batch one epoch trains on. Augmentations are drawn for the whole batch once per epoch (each
-    observation is used once per epoch, so each use still gets a fresh transformation): one call, not one
-    per minibatch."""
-    out = dict(batch)
-    if args.method == "rad":  # [method] RAD trains on augmented observations
-        out["obs"] = augment(batch["obs"], aug_generator)
-    if args.method == "drac":  # [method] DrAC's regulariser: f(s), and the noise that draws a' ~ pi(.|s)
-        out["drac_obs"] = augment(batch["obs"], aug_generator)
-        out["drac_noise"] = torch.randn_like(batch["actions"])
-    return out
-
-
-# Logging, videos, signals and the finite checks
-
-
-def start_tracking(args, run_path):
-    """--track: a Weights & Biases run that mirrors the TensorBoard logs, resumed with the run."""
-    if not args.track:
-        return None
-    import wandb
-
-    run_id = hashlib.sha1(os.path.abspath(run_path).encode()).hexdigest()[:16]  # the same on --resume
-    return wandb.init(
-        project=args.wandb_project_name,
-        entity=args.wandb_entity,
-        name=args.run_name,
-        id=run_id,
-        resume="allow",
-        config=vars(args),
-        sync_tensorboard=True,
-        save_code=True,
+        return {}
+    return bae_diagnostics(
+        rewards, value_sets[:, :-1], dones, value_sets[:, -1], last_done, args.gamma, args.gae_lambda
     )
 
 
-def open_writer(args, run_path, checkpoint):
-    """TensorBoard's writer; on resume it drops what the stopped run logged after its checkpoint."""
-    writer = SummaryWriter(run_path, purge_step=checkpoint["global_step"] + 1 if checkpoint else None)
-    if checkpoint is None:
-        writer.add_text(
-            "hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in sorted(vars(args).items()))
-        )
-    return writer
+def update_scalars(lr, sps, stats, clipfracs, values, returns, bae_stats):
+    """One update's scalars under CleanRL's names: {tag: value}."""
+    scalars = {f"charts/bae_{name}": value.item() for name, value in bae_stats.items()}
+    y_pred, y_true = values.reshape(-1).cpu().numpy(), returns.reshape(-1).cpu().numpy()
+    var_y = np.var(y_true)
+    scalars["charts/learning_rate"] = lr
+    losses = ("value_loss", "policy_loss", "entropy", "old_approx_kl", "approx_kl", "drac_policy_reg", "drac_value_reg")
+    scalars |= {f"losses/{name}": stats[name].item() for name in losses if name in stats}
+    scalars["losses/clipfrac"] = torch.stack(clipfracs).mean().item()
+    scalars["losses/explained_variance"] = np.nan if var_y == 0 else 1 - np.var(y_true - y_pred) / var_y
+    scalars["charts/SPS"] = sps
+    return scalars
 
 
-def catch_stop_signals():
-    """SIGINT / SIGTERM: finish the current update, checkpoint, exit; a second signal exits at once.
-    Returns the list the first signal goes into and the handlers to put back."""
-    stop_signal = []
+class RunOutputs:
+    """What a run writes into its folder: TensorBoard logs (mirrored to W&B with --track), videos, checkpoints
+    and the final model; and its stop signals: SIGINT or SIGTERM finishes the update, checkpoints and exits,
+    a second exits at once."""
 
-    def request_stop(signum, frame):
-        if stop_signal:
+    def __init__(self, args, path, checkpoint):
+        self.args, self.path, self.last_checkpoint, self.stop_signal, self.tracking = args, path, None, [], None
+        if args.track:  # before the writer: wandb mirrors what it writes
+            import wandb
+
+            run_id = hashlib.sha1(os.path.abspath(path).encode()).hexdigest()[:16]  # the same on --resume
+            self.tracking = wandb.init(
+                project=args.wandb_project_name,
+                entity=args.wandb_entity,
+                name=args.run_name,
+                id=run_id,
+                resume="allow",
+                config=vars(args),
+                sync_tensorboard=True,
+                save_code=True,
+            )
+        # On resume the writer drops what the stopped run logged after its checkpoint.
+        self.writer = SummaryWriter(path, purge_step=checkpoint["global_step"] + 1 if checkpoint else None)
+        if checkpoint is None:
+            table = "\n".join(f"|{k}|{v}|" for k, v in sorted(vars(args).items()))
+            self.writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + table)
+        self.handlers = {sig: signal.signal(sig, self.request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+    def request_stop(self, signum, frame):
+        if self.stop_signal:
             raise SystemExit(128 + signum)
-        stop_signal.append(signum)
+        self.stop_signal.append(signum)
+        name = signal.Signals(signum).name
         print(
-            f"{signal.Signals(signum).name}: finishing this update, then checkpoint and exit "
-            f"(send it again to exit now)",
+            f"{name}: finishing this update, then checkpoint and exit (send it again to exit now)",
             file=sys.stderr,
             flush=True,
         )
 
-    return stop_signal, {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+    def end_update(self, iteration, global_step, scalars, recent_returns, video, state):
+        """The end of every update: its scalars and progress line; a video (--capture-video) of video()'s
+        (env, policy); a checkpoint of state() every --checkpoint-every updates, after the last and on a stop
+        signal. True when a stop signal ends the run here."""
+        args = self.args
+        for tag, value in scalars.items():
+            self.writer.add_scalar(tag, value, global_step)
+        recent = f"{np.mean(recent_returns):.{RETURN_DECIMALS}f}" if recent_returns else "n/a"
+        print(
+            f"update {iteration}/{args.num_iterations}  step {global_step}  SPS {scalars['charts/SPS']}  "
+            f"return (last {RETURN_WINDOW} episodes) {recent}",
+            flush=True,
+        )
+        last = iteration == args.num_iterations
+        if args.capture_video and (iteration == 1 or last or iteration % args.video_every == 0):
+            os.makedirs(os.path.join(self.path, "videos"), exist_ok=True)
+            path = os.path.join(self.path, "videos", f"update_{iteration:06d}.mp4")
+            episode_return, frames = record_episode(*video(), path, args.seed + iteration, args.video_max_steps)
+            print(f"video: {path} ({frames} frames, return {episode_return:.1f})", flush=True)
+            if self.tracking is not None:
+                import wandb
+
+                self.tracking.log({"videos/episode": wandb.Video(path, format="mp4"), "global_step": global_step})
+        if self.stop_signal or last or (args.checkpoint_every and iteration % args.checkpoint_every == 0):
+            self.last_checkpoint = write_checkpoint(
+                os.path.join(self.path, "checkpoints"), iteration, state(), self.writer
+            )
+        if self.stop_signal:
+            print(f"stopped after update {iteration}; continue with --resume auto (checkpoint {self.last_checkpoint})")
+        return bool(self.stop_signal)
+
+    def close(self):
+        for sig, handler in self.handlers.items():
+            signal.signal(sig, handler)
+        self.writer.close()
+        if self.tracking is not None:
+            self.tracking.finish()
+
+    def finish(self, model):
+        """After the run: the final model (--save-model, unless stopped), where the logs are, the exit status."""
+        if self.args.save_model and not self.stop_signal:
+            save_atomically(model, os.path.join(self.path, "model.pt"))
+        print(f"TensorBoard logs: {self.path}")
+        if self.stop_signal:
+            sys.exit(128 + self.stop_signal[0])
 
 
 def check_loss(stats, iteration, last_checkpoint):
@@ -1065,233 +1157,6 @@ def check_parameters(agent, iteration, last_checkpoint):
             f"{PROG}: error: non-finite parameters after update {iteration}; "
             f"stopped, last good checkpoint: {last_checkpoint}"
         )
-
-
-def log_update(
-    writer, args, iteration, global_step, lr, sps, stats, clipfracs, value_sets, returns, recent_returns, bae_stats
-):
-    """One update's scalars, under CleanRL's names, and its progress line."""
-    values = value_sets[0, :-1]
-    for name, value in bae_stats.items():  # BAE: how far its copies' values and its advantages are from GAE's
-        writer.add_scalar(f"charts/bae_{name}", value.item(), global_step)
-    y_pred, y_true = values.reshape(-1).cpu().numpy(), returns.reshape(-1).cpu().numpy()
-    var_y = np.var(y_true)
-    explained_var = np.nan if var_y == 0 else 1 - np.var(y_true - y_pred) / var_y
-    writer.add_scalar("charts/learning_rate", lr, global_step)
-    for name in (
-        "value_loss",
-        "policy_loss",
-        "entropy",
-        "old_approx_kl",
-        "approx_kl",
-        "drac_policy_reg",
-        "drac_value_reg",
-    ):
-        if name in stats:
-            writer.add_scalar(f"losses/{name}", stats[name].item(), global_step)
-    writer.add_scalar("losses/clipfrac", torch.stack(clipfracs).mean().item(), global_step)
-    writer.add_scalar("losses/explained_variance", explained_var, global_step)
-    writer.add_scalar("charts/SPS", sps, global_step)
-    recent_return = f"{np.mean(recent_returns):.{RETURN_DECIMALS}f}" if recent_returns else "n/a"
-    print(
-        f"update {iteration}/{args.num_iterations}  step {global_step}  SPS {sps}  "
-        f"return (last {RETURN_WINDOW} episodes) {recent_return}",
-        flush=True,
-    )
-
-
-def save_video(run_path, iteration, env, policy, seed, max_steps, tracking, global_step):
-    """An episode of policy on env to <run>/videos/update_<N>.mp4 (record_episode); printed, and with
-    --track logged to W&B."""
-    os.makedirs(os.path.join(run_path, "videos"), exist_ok=True)
-    path = os.path.join(run_path, "videos", f"update_{iteration:06d}.mp4")
-    episode_return, frames = record_episode(env, policy, path, seed, max_steps)
-    print(f"video: {path} ({frames} frames, return {episode_return:.1f})", flush=True)
-    if tracking is not None:
-        import wandb
-
-        tracking.log({"videos/episode": wandb.Video(path, format="mp4"), "global_step": global_step})
-
-
-def video_policy(agent, envs, seed, iteration):
-    """The current policy for a video: sampled with a generator of its own, observations normalised by the
-    frozen training statistics, actions clipped to the bounds."""
-    actor, rng = NumpyActor(agent), np.random.default_rng([seed, iteration])
-    low, high = envs.single_action_space.low, envs.single_action_space.high
-    return lambda obs: np.clip(actor.sample(envs.normalized(obs[None]), rng)[0], low, high)
-
-
-def main(argv=None):
-    args = parse_args(argv)
-    random.seed(args.seed)
-    np.random.seed(args.seed)
-    torch.manual_seed(args.seed)
-    torch.backends.cudnn.deterministic = args.torch_deterministic
-    torch.set_num_threads(args.num_threads)
-    device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
-    aug_generator = torch.Generator(device=device).manual_seed(args.seed)
-    augment = augmentations.make(
-        args.aug, "vector", **{k: getattr(args, f"aug_{k}") for k in augmentations.parameters(args.aug)}
-    )
-
-    checkpoint = resolve_run(args)
-    run_path = writable_run_folder(args)
-    args.git_commit = git_commit()  # logged with the hyperparameters: one code version per comparison
-    envs = make_vector_env(args.env_id, args.num_envs, args.gamma)
-    obs_dim = int(np.prod(envs.single_observation_space.shape))
-    act_dim = int(np.prod(envs.single_action_space.shape))
-    envs.single_action_space.seed(args.seed)
-    render_env = make_render_env(args.env_id) if args.capture_video else None
-    agent = Agent(obs_dim, act_dim).to(device)
-    adam_state = new_adam_state(agent)
-    learning_rate = torch.tensor(float(args.learning_rate), device=device)  # a tensor: annealing recompiles nothing
-    step_fn = compile_minibatch_step(device) if args.compile else minibatch_step
-    if args.compile and device.type == "cuda":  # CUDA graphs replay in place: the optimiser state keeps its address
-        for tensor in [adam_state["step"], *adam_state["exp_avg"], *adam_state["exp_avg_sq"]]:
-            torch._dynamo.mark_static_address(tensor)
-    action_rng = np.random.default_rng(args.seed)  # the rollout's action noise
-
-    # Rollout storage on the host (the rollout's actor runs in numpy), copied to the device once per rollout.
-    T, N = args.num_steps, args.num_envs
-    obs_host = np.zeros((T, N, obs_dim), dtype=np.float32)
-    actions_host = np.zeros((T, N, act_dim), dtype=np.float32)
-    rewards_host = np.zeros((T, N), dtype=np.float32)
-    dones_host = np.zeros((T, N), dtype=np.float32)
-    action_low, action_high = envs.single_action_space.low, envs.single_action_space.high
-    recent_returns = deque(maxlen=RETURN_WINDOW)
-
-    checkpoint_dir, last_checkpoint = os.path.join(run_path, "checkpoints"), None
-    first_iteration, global_step = 1, 0
-    if checkpoint is not None:
-        restore_training_state(checkpoint, agent, adam_state, envs, aug_generator, action_rng, recent_returns)
-        first_iteration, global_step = checkpoint["iteration"] + 1, checkpoint["global_step"]
-        announce_resume(checkpoint, run_path, args)
-    tracking = start_tracking(args, run_path)  # before the writer: wandb mirrors what it writes
-    writer = open_writer(args, run_path, checkpoint)
-    stop_signal, previous_handlers = catch_stop_signals()
-
-    start_time, start_step = time.time(), global_step
-    next_obs, _ = envs.reset(seed=args.seed + first_iteration - 1)
-    next_done = np.zeros(N, dtype=np.float32)
-
-    try:
-        for iteration in range(first_iteration, args.num_iterations + 1):
-            lr = args.learning_rate * (1.0 - (iteration - 1.0) / args.num_iterations if args.anneal_lr else 1.0)
-            learning_rate.fill_(lr)
-
-            # Rollout: the actor on the host, one numpy pass per step, storage preallocated.
-            actor = NumpyActor(agent)
-            for step in range(T):
-                global_step += N
-                obs_host[step] = next_obs
-                dones_host[step] = next_done
-                actions_host[step] = actor.sample(next_obs, action_rng)
-                # The env sees the action clipped to its bounds; PPO learns from the sample.
-                next_obs, reward, terminations, truncations, infos = envs.step(
-                    np.minimum(np.maximum(actions_host[step], action_low), action_high)
-                )
-                rewards_host[step] = reward
-                next_done = np.logical_or(terminations, truncations).astype(np.float32)
-                log_episodes(writer, infos, global_step, recent_returns)
-
-            with torch.inference_mode():
-                obs = torch.as_tensor(obs_host, device=device)
-                actions = torch.as_tensor(actions_host, device=device)
-                rewards = torch.as_tensor(rewards_host, device=device)
-                dones = torch.as_tensor(dones_host, device=device)
-                last_done = torch.as_tensor(next_done, device=device)
-                # Old log-probs and values in one batched pass, with the rollout's parameters.
-                logprobs = agent.get_dist(obs).log_prob(actions).sum(-1)
-                clean = torch.cat((obs, torch.as_tensor(next_obs, device=device)[None]))  # [T+1, N, D]
-                value_sets = rollout_value_sets(agent, clean, args, augment, aug_generator)  # [M+1, T+1, N]
-                advantages, returns = advantages_and_returns(args, rewards, value_sets, dones, last_done)
-                bae_stats = (
-                    {}
-                    if args.method != "bae"
-                    else bae_diagnostics(
-                        rewards, value_sets[:, :-1], dones, value_sets[:, -1], last_done, args.gamma, args.gae_lambda
-                    )
-                )
-
-            batch = {
-                "obs": obs.reshape(-1, obs_dim),
-                "actions": actions.reshape(-1, act_dim),
-                "logprobs": logprobs.reshape(-1),
-                "advantages": advantages.reshape(-1),
-                "returns": returns.reshape(-1),
-                "values": value_sets[0, :T].reshape(-1),
-            }
-
-            # PPO update
-            clipfracs = []
-            for epoch in range(args.update_epochs):
-                b_inds = torch.randperm(args.batch_size, device=device)
-                augmented = epoch_batch(batch, args, augment, aug_generator)
-                for start in range(0, args.batch_size, args.minibatch_size):
-                    stats = step_fn(
-                        agent, adam_state, learning_rate, augmented, b_inds[start : start + args.minibatch_size], args
-                    )
-                    check_loss(stats, iteration, last_checkpoint)
-                    clipfracs.append(stats["clipfrac"])
-                if args.target_kl is not None and stats["approx_kl"] > args.target_kl:
-                    break
-            check_parameters(agent, iteration, last_checkpoint)
-
-            sps = int((global_step - start_step) / (time.time() - start_time))
-            log_update(
-                writer,
-                args,
-                iteration,
-                global_step,
-                lr,
-                sps,
-                stats,
-                clipfracs,
-                value_sets,
-                returns,
-                recent_returns,
-                bae_stats,
-            )
-            if args.capture_video and (iteration in (1, args.num_iterations) or iteration % args.video_every == 0):
-                save_video(
-                    run_path,
-                    iteration,
-                    render_env,
-                    video_policy(agent, envs, args.seed, iteration),
-                    args.seed + iteration,
-                    args.video_max_steps,
-                    tracking,
-                    global_step,
-                )
-            if (
-                stop_signal
-                or iteration == args.num_iterations
-                or (args.checkpoint_every and iteration % args.checkpoint_every == 0)
-            ):
-                state = training_state(
-                    args, iteration, global_step, agent, adam_state, envs, aug_generator, action_rng, recent_returns
-                )
-                last_checkpoint = write_checkpoint(checkpoint_dir, iteration, state, writer)
-            if stop_signal:
-                print(f"stopped after update {iteration}; continue with --resume auto (checkpoint {last_checkpoint})")
-                break
-    finally:
-        for sig, handler in previous_handlers.items():
-            signal.signal(sig, handler)
-        envs.close()
-        if render_env is not None:
-            render_env.close()
-        writer.close()
-        if tracking is not None:
-            tracking.finish()
-    if args.save_model and not stop_signal:
-        save_atomically(
-            {"args": vars(args), "agent": agent.state_dict(), "obs_rms": dict(vars(envs.obs_rms))},
-            os.path.join(run_path, "model.pt"),
-        )
-    print(f"TensorBoard logs: {run_path}")
-    if stop_signal:
-        sys.exit(128 + stop_signal[0])
 
 
 if __name__ == "__main__":

@@ -1,12 +1,11 @@
 """PPO with GAE, BAE, RAD or DrAC on Procgen, IMPALA CNN, train on 200 levels / test on all.
 
-One file, in the order it runs: arguments, checkpoints, environments, agent,
-rollout and advantages, update, evaluation and logging; then main(), which
-runs them in that order. ``--method`` changes four places, each marked
-``[method]``: BAE's augmented values (rollout_value_sets) and its advantages
-and value targets (advantages_and_returns), RAD's augmented chunks
-(minibatch_step), DrAC's regulariser (ppo_loss); flags and TensorBoard names
-match ppo_continuous_bae.py.
+One file. The RL first, in the order it runs: the agent, the rollout's values and advantages, the PPO update,
+then main(), the training loop; after it the plumbing that serves them: arguments, environments and the test
+levels, checkpoints, logging. ``--method`` changes four functions, at the places marked ``[method]``:
+rollout_value_sets (BAE's augmented values), advantages_and_returns (BAE's advantages and value targets),
+minibatch_step (RAD's augmented chunks) and ppo_loss (DrAC's regulariser); flags and TensorBoard names match
+ppo_continuous_bae.py.
 """
 
 import argparse
@@ -39,686 +38,15 @@ import augmentations
 from advantage import bae, bae_diagnostics, gae
 
 PROG = "ppo_procgen_bae.py"
+METHODS = ("gae", "bae", "rad", "drac")  # a new method: its name here, its code at each [method]
+AUG_KIND = "image"
+METHOD_AUG_DEFAULTS = {}  # every method augments with the augmentation's own parameters
 RETURN_WINDOW = 100  # episodes whose mean return each update prints
 RETURN_DECIMALS = 2
-
-METHODS = ("gae", "bae", "rad", "drac")
-GAMES = (
-    "bigfish",
-    "bossfight",
-    "caveflyer",
-    "chaser",
-    "climber",
-    "coinrun",
-    "dodgeball",
-    "fruitbot",
-    "heist",
-    "jumper",
-    "leaper",
-    "maze",
-    "miner",
-    "ninja",
-    "plunder",
-    "starpilot",
-)
-MODES = ("easy", "hard", "extreme", "memory", "exploration")
-
 SEED_RANGE = "[0, 1073741824)"  # procgen seeds are C ints; the test levels add 10,000
-
-
-class OneLineErrorParser(argparse.ArgumentParser):
-    """Bad input: one error line on stderr and exit status 2."""
-
-    def error(self, message):
-        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
-
-
-class DefaultsOnceFormatter(argparse.ArgumentDefaultsHelpFormatter):
-    """--help with each flag's default, once: a flag whose default is None states its own in its help."""
-
-    def _get_help_string(self, action):
-        return action.help if action.default is None else super()._get_help_string(action)
-
-
-class Number:
-    """An argparse type: an int or a float inside an interval such as "[1, inf)" or "(0, 1]"; nan and the
-    infinities never are (an open end at inf means: any finite value)."""
-
-    def __init__(self, kind, interval):
-        self.kind, self.interval = kind, interval
-        self.low, self.high = (float(bound) for bound in interval[1:-1].split(","))
-
-    def __call__(self, text):
-        try:
-            value = self.kind(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(
-                f"expected {'an integer' if self.kind is int else 'a number'}, got {text!r}"
-            ) from None
-        low_ok = value >= self.low if self.interval[0] == "[" else value > self.low
-        high_ok = value <= self.high if self.interval[-1] == "]" else value < self.high
-        if not (low_ok and high_ok and abs(value) < float("inf")):
-            raise argparse.ArgumentTypeError(f"must be in {self.interval}, got {text}")
-        return value
-
-
-def usage_error(message):
-    """Bad input found after parsing (an unknown environment, a checkpoint): the parser's error line."""
-    OneLineErrorParser(prog=PROG).error(message)
-
-
-def build_parser():
-    p = OneLineErrorParser(
-        prog=PROG,
-        description=__doc__.splitlines()[0],
-        formatter_class=DefaultsOnceFormatter,
-    )
-    p.add_argument("--env-id", default="starpilot", help=f"Procgen game: {', '.join(GAMES)}")
-    p.add_argument("--distribution-mode", default="easy", choices=MODES, help="Procgen difficulty")
-    p.add_argument("--num-levels", type=Number(int, "[0, 2147483648)"), default=200, help="training levels (0: all)")
-    p.add_argument("--start-level", type=Number(int, "[0, 2147483648)"), default=0, help="first training level")
-    p.add_argument("--method", default="bae", choices=METHODS, help="advantage estimator / augmentation baseline")
-    p.add_argument(
-        "--seed", type=Number(int, SEED_RANGE), default=1, help="seed of python, numpy, torch and the environments"
-    )
-    p.add_argument(
-        "--total-timesteps", type=Number(int, "[1, inf)"), default=25_000_000, help="environment steps to train for"
-    )
-    p.add_argument("--num-envs", type=Number(int, "[1, inf)"), default=64, help="parallel training environments")
-    p.add_argument("--num-steps", type=Number(int, "[1, inf)"), default=256, help="steps per environment per rollout")
-    p.add_argument("--num-minibatches", type=Number(int, "[1, inf)"), default=8, help="minibatches per epoch")
-    p.add_argument("--update-epochs", type=Number(int, "[1, inf)"), default=3, help="epochs over each rollout")
-    p.add_argument("--learning-rate", type=Number(float, "(0, inf)"), default=5e-4, help="Adam learning rate")
-    p.add_argument(
-        "--anneal-lr",
-        action=argparse.BooleanOptionalAction,
-        default=False,
-        help="anneal the learning rate linearly to 0",
-    )
-    p.add_argument("--gamma", type=Number(float, "(0, 1]"), default=0.999, help="discount factor")
-    p.add_argument("--gae-lambda", type=Number(float, "[0, 1]"), default=0.95, help="lambda of GAE and BAE")
-    p.add_argument(
-        "--norm-adv", action=argparse.BooleanOptionalAction, default=True, help="normalise advantages per minibatch"
-    )
-    p.add_argument("--clip-coef", type=Number(float, "(0, inf)"), default=0.2, help="PPO surrogate clipping")
-    p.add_argument(
-        "--clip-vloss", action=argparse.BooleanOptionalAction, default=True, help="clip the value loss as PPO does"
-    )
-    p.add_argument("--ent-coef", type=Number(float, "[0, inf)"), default=0.01, help="entropy bonus coefficient")
-    p.add_argument("--vf-coef", type=Number(float, "[0, inf)"), default=0.5, help="value loss coefficient")
-    p.add_argument("--max-grad-norm", type=Number(float, "(0, inf)"), default=0.5, help="gradient clipping norm")
-    p.add_argument(
-        "--target-kl",
-        type=Number(float, "(0, inf)"),
-        default=None,
-        help="stop the epochs early past this approximate KL",
-    )
-    p.add_argument(
-        "--aug",
-        default="cutout_color",
-        help=f"augmentation for bae/rad/drac: {', '.join(augmentations.names('image'))}",
-    )
-    p.add_argument(
-        "--bae-num-augs",
-        type=Number(int, "[1, inf)"),
-        default=1,
-        help="BAE: augmented copies M of the rollout (paper: 1)",
-    )
-    p.add_argument(
-        "--bae-value-target",
-        default="mean",
-        choices=("mean", "clean", "original"),
-        help="BAE value target: mean = A_BAE + mean_i V_i; clean = A_BAE + V_0; "
-        "original = A_GAE + mean_i V_i (the authors' released code)",
-    )
-    p.add_argument(
-        "--bae-chunk",
-        type=Number(int, "[1, inf)"),
-        default=None,
-        help="BAE: images per batched value pass after the rollout (default: 2048 on CUDA, 128 on "
-        "a CPU, where large batches run slower: scripts/bench_value_pass.py)",
-    )
-    p.add_argument(
-        "--update-chunk",
-        type=Number(int, "[1, inf)"),
-        default=None,
-        help="images per forward/backward pass in the update; gradients accumulate over the "
-        "minibatch (default: the whole minibatch on CUDA, 512 on a CPU, where it is faster "
-        "and bounds peak memory)",
-    )
-    p.add_argument(
-        "--drac-coef",
-        type=Number(float, "[0, inf)"),
-        default=0.1,
-        help="DrAC: weight of the policy and value regularisers",
-    )
-    p.add_argument(
-        "--num-eval-envs",
-        type=Number(int, "[1, inf)"),
-        default=64,
-        help="test environments on the full level distribution",
-    )
-    p.add_argument(
-        "--eval-every",
-        type=Number(int, "[1, inf)"),
-        default=4,
-        help="evaluate on the test environments every N updates",
-    )
-    p.add_argument(
-        "--eval-steps", type=Number(int, "[1, inf)"), default=256, help="steps per test environment per evaluation"
-    )
-    p.add_argument(
-        "--eval-greedy",
-        action=argparse.BooleanOptionalAction,
-        default=False,
-        help="test with the argmax action; --no-eval-greedy samples it (scripts/evaluate.py's --greedy means the same)",
-    )
-    p.add_argument(
-        "--bf16",
-        action=argparse.BooleanOptionalAction,
-        default=False,
-        help="run the network under bfloat16 autocast (CPU and CUDA)",
-    )
-    p.add_argument("--cuda", action=argparse.BooleanOptionalAction, default=True, help="use CUDA when available")
-    p.add_argument(
-        "--torch-deterministic",
-        action=argparse.BooleanOptionalAction,
-        default=True,
-        help="torch.backends.cudnn.deterministic",
-    )
-    p.add_argument(
-        "--num-threads", type=Number(int, "[1, inf)"), default=None, help="torch CPU threads (default: torch's choice)"
-    )
-    p.add_argument("--exp-name", default=os.path.basename(__file__)[: -len(".py")], help="experiment name")
-    p.add_argument("--run-dir", default="runs", help="TensorBoard logs go to <run-dir>/<run name>")
-    p.add_argument(
-        "--run-name", default=None, help="run folder name (default: <env>__<exp-name>__<method>__<seed>__<unix time>)"
-    )
-    p.add_argument(
-        "--checkpoint-every",
-        type=Number(int, "[0, inf)"),
-        default=25,
-        help="write a checkpoint every N updates into <run>/checkpoints (0: only on stop and at the end)",
-    )
-    p.add_argument(
-        "--resume",
-        default=None,
-        help="'auto': continue the newest valid checkpoint of a run with the same arguments "
-        "(start afresh if none, refused if the --run-name folder holds conflicting ones); or a checkpoint path",
-    )
-    p.add_argument(
-        "--save-model",
-        action=argparse.BooleanOptionalAction,
-        default=False,
-        help="write the final model to <run>/model.pt (for scripts/evaluate.py)",
-    )
-    p.add_argument(
-        "--capture-video",
-        action=argparse.BooleanOptionalAction,
-        default=False,
-        help="record an episode of the current policy to <run>/videos/update_<N>.mp4 after update 1, "
-        "every --video-every updates and after the last, on an environment of its own",
-    )
-    p.add_argument(
-        "--video-every", type=Number(int, "[1, inf)"), default=200, help="updates between videos (--capture-video)"
-    )
-    p.add_argument(
-        "--video-max-steps",
-        type=Number(int, "[1, inf)"),
-        default=None,
-        help="end a recorded episode after this many steps (default: the whole episode)",
-    )
-    p.add_argument(
-        "--track",
-        action=argparse.BooleanOptionalAction,
-        default=False,
-        help="also log to Weights & Biases (TensorBoard synced, hyperparameters as config); "
-        "WANDB_MODE=offline writes a local run for `wandb sync`",
-    )
-    p.add_argument("--wandb-project-name", default="bae-ppo", help="Weights & Biases project (--track)")
-    p.add_argument("--wandb-entity", default=None, help="Weights & Biases team or user (--track)")
-    return p
-
-
-def parse_args(argv=None):
-    p = build_parser()
-    args = p.parse_args(argv)
-
-    if args.track and importlib.util.find_spec("wandb") is None:
-        p.error("--track needs Weights & Biases, which is not installed: pip install wandb")
-
-    if args.env_id not in GAMES:
-        p.error(f"unknown Procgen game '{args.env_id}' (choose from: {', '.join(GAMES)})")
-    args.batch_size = args.num_envs * args.num_steps
-    if args.batch_size % args.num_minibatches:
-        p.error(
-            f"--num-minibatches {args.num_minibatches} does not divide the batch "
-            f"num-envs x num-steps = {args.batch_size}"
-        )
-    if args.total_timesteps < args.batch_size:
-        p.error(f"--total-timesteps {args.total_timesteps} is less than one rollout ({args.batch_size} steps)")
-    args.minibatch_size = args.batch_size // args.num_minibatches
-    on_cuda = args.cuda and torch.cuda.is_available()
-    if args.bae_chunk is None:
-        args.bae_chunk = 2048 if on_cuda else 128
-    if args.update_chunk is None:
-        args.update_chunk = args.minibatch_size if on_cuda else 512
-    args.num_iterations = args.total_timesteps // args.batch_size
-    try:
-        augmentations.make(args.aug, "image")
-    except ValueError as e:
-        p.error(str(e))
-    return args
-
-
-# Checkpoints
-
-# Arguments that may change when a run is resumed; every other one must match.
-RESUMABLE_CHANGES = {
-    "resume",
-    "run_name",
-    "run_dir",
-    "checkpoint_every",
-    "save_model",
-    "cuda",
-    "num_threads",
-    "git_commit",
-    "track",
-    "wandb_project_name",
-    "wandb_entity",
-    "capture_video",
-    "video_every",
-    "video_max_steps",
-} | {"bae_chunk", "update_chunk"}  # this script's own: how the same update runs
-
-
-class CheckpointError(Exception):
-    pass
-
-
-def git_commit():
-    """The commit of this file's checkout, with '-dirty' if tracked files changed; None outside git."""
-
-    def git(*command):
-        return subprocess.run(
-            ["git", "-C", os.path.dirname(os.path.abspath(__file__)), *command],
-            capture_output=True,
-            text=True,
-            check=True,
-        ).stdout.strip()
-
-    try:
-        return git("rev-parse", "HEAD") + ("-dirty" if git("status", "--porcelain", "--untracked-files=no") else "")
-    except (OSError, subprocess.CalledProcessError):
-        return None
-
-
-def save_atomically(obj, path, on_failure=""):
-    """Write to a temporary file, then rename: a kill never leaves a half-written file. A write that fails (a
-    full disk) removes the temporary file and exits with one line, ending with on_failure."""
-    data = io.BytesIO()
-    torch.save(obj, data)  # in memory first: torch's file writer reports a full disk as an iostream error
-    tmp = f"{path}.tmp"
-    try:
-        with open(tmp, "wb") as f:
-            f.write(data.getbuffer())
-        os.replace(tmp, path)
-    except OSError as e:
-        with contextlib.suppress(OSError):
-            os.remove(tmp)
-        raise SystemExit(f"{PROG}: error: could not write {path}: {e.strerror}{on_failure}") from None
-
-
-# Besides tensors and plain containers, checkpoints and models hold numpy arrays and scalars (normalisation
-# statistics, numpy's RNG state). Loading allows these types and nothing else: a file that would run code is refused.
-NUMPY_TYPES = [
-    np.core.multiarray._reconstruct,
-    np.core.multiarray.scalar,
-    np.ndarray,
-    np.dtype,
-    *(type(np.dtype(t)) for t in (np.float64, np.float32, np.uint32, np.int64)),
-]
-
-
-def names_a_callable(path):
-    """Whether the pickle of a file (torch's zip format, or a bare or legacy pickle), read as far as it parses,
-    names a callable to import: what a file that runs code on load must do."""
-    ops = set()
-    try:
-        if zipfile.is_zipfile(path):
-            with zipfile.ZipFile(path) as archive:
-                data = archive.read(next(n for n in archive.namelist() if n.endswith("data.pkl")))
-        else:
-            with open(path, "rb") as f:
-                data = f.read()
-        for op, _, _ in pickletools.genops(data):
-            ops.add(op.name)
-    except Exception:  # read up to where it stops parsing
-        pass
-    return bool({"GLOBAL", "STACK_GLOBAL", "INST", "OBJ"} & ops)
-
-
-def load_checkpoint(path):
-    """A checkpoint or model file, loaded without running code (weights_only); bad ones raise CheckpointError
-    with what the file is and what to pass instead."""
-    if os.path.isdir(path):
-        raise CheckpointError(f"{path} is a folder: pass a file in it, such as <run>/checkpoints/update_<N>.pt")
-    if not os.path.exists(path):
-        raise CheckpointError(f"{path}: no such file")
-    try:
-        with torch.serialization.safe_globals(NUMPY_TYPES):
-            saved = torch.load(path, map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError as e:
-        if "Unsupported global" in str(e) or names_a_callable(path):
-            raise CheckpointError(
-                f"{path} holds objects other than tensors, numpy arrays and plain containers: "
-                "refused, loading it could run code"
-            ) from None
-        raise CheckpointError(f"checkpoint {path} is truncated or corrupt ({type(e).__name__})") from None
-    except Exception as e:
-        raise CheckpointError(f"checkpoint {path} is truncated or corrupt ({type(e).__name__})") from None
-    if not isinstance(saved, dict) or not isinstance(saved.get("args"), dict) or "agent" not in saved:
-        raise CheckpointError(f"{path} is not a checkpoint or model of these scripts (no arguments and agent in it)")
-    return saved
-
-
-def argument_conflicts(saved, current):
-    """The flags that differ from the checkpoint's and may not. The budget may: with a constant learning rate
-    nothing depends on it, so a run continued to a larger --total-timesteps is the run started with it."""
-    derived = {"batch_size", "minibatch_size", "num_iterations"}  # they follow from the flags compared
-    changeable = RESUMABLE_CHANGES | derived | (set() if current["anneal_lr"] else {"total_timesteps"})
-    return [
-        f"--{k.replace('_', '-')} {current[k]} (checkpoint: {saved.get(k)}"
-        + ("; --anneal-lr makes the schedule depend on it)" if k == "total_timesteps" else ")")
-        for k in sorted(current)
-        if k not in changeable and saved.get(k) != current[k]
-    ]
-
-
-def find_checkpoint(args):
-    """The checkpoint to resume and its path: --resume PATH, or for 'auto' the newest valid one under
-    --run-dir (of --run-name if given) whose arguments match; (None, None) when there is none."""
-    current = vars(args)
-    if args.resume != "auto":
-        checkpoint = load_checkpoint(args.resume)
-        if "iteration" not in checkpoint:
-            raise CheckpointError(
-                f"{args.resume} is a final model (--save-model), not a checkpoint: resume from "
-                "<run>/checkpoints/update_<N>.pt, or with --resume auto"
-            )
-        conflicts = argument_conflicts(checkpoint["args"], current)
-        if conflicts:
-            raise CheckpointError(f"arguments conflict with checkpoint {args.resume}: {'; '.join(conflicts)}")
-        return checkpoint, args.resume
-    pattern = os.path.join(args.run_dir, args.run_name or "*", "checkpoints", "update_*.pt")
-    conflicts = None
-    for path in sorted(glob.glob(pattern), key=os.path.getmtime, reverse=True):
-        try:
-            checkpoint = load_checkpoint(path)
-        except CheckpointError as e:
-            print(f"{e}; trying an older one", file=sys.stderr)
-            continue
-        conflicts = conflicts or argument_conflicts(checkpoint["args"], current)
-        if not argument_conflicts(checkpoint["args"], current):
-            return checkpoint, path
-    if args.run_name is not None and conflicts:  # the named run exists: never start another run in its folder
-        raise CheckpointError(f"arguments conflict with run {args.run_name}'s checkpoints: {'; '.join(conflicts)}")
-    return None, None
-
-
-def resolve_run(args):
-    """The checkpoint to resume (None for a new run); sets the run folder, --run-dir/--run-name where named, else
-    the checkpoint's own, never the folder its arguments name (a copied or renamed run writes where it now is).
-    Bad input exits with one line."""
-    checkpoint = None
-    if args.resume is not None:
-        try:
-            checkpoint, path = find_checkpoint(args)
-        except CheckpointError as e:
-            usage_error(str(e))
-        if checkpoint is not None and args.run_name is None:
-            checkpoints_dir = os.path.dirname(os.path.abspath(path))
-            if os.path.basename(checkpoints_dir) != "checkpoints":
-                usage_error(f"{path} is not in a run's checkpoints folder: name the run to continue with --run-name")
-            args.run_dir, args.run_name = os.path.split(os.path.dirname(checkpoints_dir))
-        if checkpoint is not None:
-            if checkpoint["iteration"] > args.num_iterations:
-                usage_error(
-                    f"the checkpoint is after update {checkpoint['iteration']}, past --total-timesteps "
-                    f"{args.total_timesteps} ({args.num_iterations} updates)"
-                )
-    if args.run_name is None:
-        args.run_name = (
-            f"{args.env_id.replace('/', '-')}__{args.exp_name}__{args.method}__{args.seed}__{int(time.time())}"
-        )
-    return checkpoint
-
-
-def writable_run_folder(args):
-    """<run-dir>/<run name>; one error line where it cannot be created or written, checked before any env is
-    built (and removed again if new: a run refused later leaves nothing)."""
-    run_path = os.path.join(args.run_dir, args.run_name)
-    new = not os.path.exists(run_path)
-    try:
-        os.makedirs(run_path, exist_ok=True)
-        with tempfile.TemporaryFile(dir=run_path) as f:  # room for the first logs, or a full disk now
-            f.write(bytes(1 << 16))
-            f.flush()
-    except OSError as e:
-        usage_error(f"cannot write the run folder {run_path}: {e.strerror}")
-    if new:
-        os.rmdir(run_path)
-    return run_path
-
-
-def rng_states(device, aug_generator):
-    """The state of every random number generator both scripts draw from."""
-    return {
-        "python": random.getstate(),
-        "numpy": np.random.get_state(),
-        "torch": torch.get_rng_state(),
-        "cuda": torch.cuda.get_rng_state_all() if device.type == "cuda" else None,
-        "aug": aug_generator.get_state(),
-    }
-
-
-def restore_rng_states(states, device, aug_generator):
-    random.setstate(states["python"])
-    np.random.set_state(states["numpy"])
-    torch.set_rng_state(states["torch"])
-    if device.type == "cuda" and states["cuda"] is not None:
-        torch.cuda.set_rng_state_all(states["cuda"])
-    aug_generator.set_state(states["aug"])
-
-
-def announce_resume(checkpoint, run_path, args):
-    print(
-        f"resuming {run_path} after update {checkpoint['iteration']} (step {checkpoint['global_step']}); "
-        f"the environments start fresh episodes"
-    )
-    if checkpoint["args"].get("git_commit") != args.git_commit:
-        print(
-            f"warning: the checkpoint was written by commit {checkpoint['args'].get('git_commit')}, "
-            f"this code is {args.git_commit}",
-            file=sys.stderr,
-        )
-
-
-def write_checkpoint(checkpoint_dir, iteration, state, writer):
-    """state as <checkpoint_dir>/update_<iteration>.pt once the logs it covers are on disk; keeps the newest
-    two (the older is the fallback if the newest is damaged). Returns its path."""
-    os.makedirs(checkpoint_dir, exist_ok=True)
-    writer.flush()
-    path = os.path.join(checkpoint_dir, f"update_{iteration:06d}.pt")
-    previous = sorted(glob.glob(os.path.join(checkpoint_dir, "update_*.pt")))
-    save_atomically(state, path, f"; the last good checkpoint is {previous[-1] if previous else 'none'}")
-    for old in sorted(glob.glob(os.path.join(checkpoint_dir, "update_*.pt")))[:-2]:
-        os.remove(old)
-    return path
-
-
-def training_state(args, iteration, global_step, agent, optimizer, reward_normalizer, aug_generator, recent_returns):
-    """What a checkpoint holds: everything a resumed run continues from."""
-    return {
-        "args": vars(args),
-        "iteration": iteration,
-        "global_step": global_step,
-        "agent": agent.state_dict(),
-        "optimizer": optimizer.state_dict(),
-        "return_rms": dict(vars(reward_normalizer.return_rms)),
-        "rng": rng_states(next(agent.parameters()).device, aug_generator),
-        "recent_returns": list(recent_returns),
-    }
-
-
-def restore_training_state(checkpoint, agent, optimizer, reward_normalizer, aug_generator, recent_returns):
-    """Put a checkpoint's state (training_state) back into a new run's objects, in place."""
-    agent.load_state_dict(checkpoint["agent"])
-    optimizer.load_state_dict(checkpoint["optimizer"])
-    vars(reward_normalizer.return_rms).update(checkpoint["return_rms"])
-    restore_rng_states(checkpoint["rng"], next(agent.parameters()).device, aug_generator)
-    recent_returns.extend(checkpoint["recent_returns"])
-
-
-# Environments
-
-
-class ProcgenVectorEnv(gym.vector.VectorEnv):
-    """procgen's native gym3 vector env behind gymnasium's VectorEnv API.
-
-    Procgen resets a finished episode itself: the step that ends it returns the
-    next episode's first frame (SAME_STEP autoreset). Procgen does not expose
-    the final frame, so ``info`` has no ``final_obs``; ``info["level_seed"]``
-    gives each env's current level. Procgen cannot be reset or reseeded after
-    it is built: ``reset()`` returns the current observations.
-    """
-
-    metadata = {"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP}
-
-    def __init__(self, num_envs, env_name, num_levels, start_level, distribution_mode, seed):
-        with contextlib.redirect_stderr(io.StringIO()):  # procgen imports old gym, which prints a notice
-            from procgen import ProcgenGym3Env
-        self.env = ProcgenGym3Env(
-            num=num_envs,
-            env_name=env_name,
-            num_levels=num_levels,
-            start_level=start_level,
-            distribution_mode=distribution_mode,
-            rand_seed=seed,
-        )
-        self.num_envs = num_envs
-        self.single_observation_space = gym.spaces.Box(0, 255, (64, 64, 3), np.uint8)
-        self.single_action_space = gym.spaces.Discrete(15)
-        self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, num_envs)
-        self.action_space = gym.vector.utils.batch_space(self.single_action_space, num_envs)
-
-    def _info(self):
-        return {"level_seed": np.array([info["level_seed"] for info in self.env.get_info()])}
-
-    def reset(self, *, seed=None, options=None):
-        _, obs, _ = self.env.observe()
-        return obs["rgb"], self._info()
-
-    def step(self, actions):
-        self.env.act(np.asarray(actions, dtype=np.int32))
-        reward, obs, first = self.env.observe()
-        truncated = np.zeros(self.num_envs, dtype=bool)  # procgen's time limits end episodes as terminations
-        return obs["rgb"], reward, first, truncated, self._info()
-
-    def close(self):
-        self.env = None
-
-
-# Videos (--capture-video): a render environment of their own, so the training stream is untouched.
-
-
-class ProcgenRenderEnv(gym.Env):
-    """One Procgen env on the training levels with 512x512 rgb_array frames, for videos. Procgen
-    cannot be reset: an episode ends where procgen starts the next, so build one per episode."""
-
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 15}
-
-    def __init__(self, args, seed):
-        with contextlib.redirect_stderr(io.StringIO()):
-            from procgen import ProcgenGym3Env
-        self.env = ProcgenGym3Env(
-            num=1,
-            env_name=args.env_id,
-            num_levels=args.num_levels,
-            start_level=args.start_level,
-            distribution_mode=args.distribution_mode,
-            rand_seed=seed,
-            render_mode="rgb_array",
-        )
-        self.observation_space = gym.spaces.Box(0, 255, (64, 64, 3), np.uint8)
-        self.action_space = gym.spaces.Discrete(15)
-
-    def reset(self, *, seed=None, options=None):
-        return self.env.observe()[1]["rgb"][0], {}
-
-    def step(self, action):
-        self.env.act(np.array([action], dtype=np.int32))
-        reward, obs, first = self.env.observe()
-        return obs["rgb"][0], float(reward[0]), bool(first[0]), False, {}
-
-    def render(self):
-        return self.env.get_info()[0]["rgb"]
-
-
-def make_render_env(args, seed):
-    """A ProcgenRenderEnv, with one error line if it cannot render or no video writer is installed."""
-    try:
-        with warnings.catch_warnings():  # imageio-ffmpeg 0.3 imports pkg_resources
-            warnings.simplefilter("ignore")
-            import imageio_ffmpeg
-        imageio_ffmpeg.get_ffmpeg_exe()
-        env = ProcgenRenderEnv(args, seed)
-        if np.asarray(env.render()).ndim != 3:
-            raise RuntimeError("procgen renders no rgb_array frames")
-    except Exception as e:
-        usage_error(f"--capture-video: cannot render {args.env_id} to video ({type(e).__name__}: {e})".splitlines()[0])
-    return env
-
-
-def record_episode(env, policy, path, seed, max_steps=None):
-    """One episode of policy (observation -> action) on env, every frame from the reset on, as an MP4
-    at path (H.264 through imageio-ffmpeg's ffmpeg; written to a temporary name, then renamed).
-    Returns (return, frames)."""
-    import imageio_ffmpeg
-
-    tmp = f"{path}.tmp.mp4"
-    obs, _ = env.reset(seed=seed)
-    frame = np.ascontiguousarray(env.render())
-    video = imageio_ffmpeg.write_frames(
-        tmp,
-        (frame.shape[1], frame.shape[0]),
-        fps=env.metadata.get("render_fps") or 30,
-        macro_block_size=1,
-        ffmpeg_log_level="error",
-    )
-    video.send(None)
-    video.send(frame)
-    total, steps, done = 0.0, 0, False
-    while not done and steps != max_steps:
-        obs, reward, terminated, truncated, _ = env.step(policy(obs))
-        video.send(np.ascontiguousarray(env.render()))
-        total, steps, done = total + float(reward), steps + 1, terminated or truncated
-    video.close()
-    os.replace(tmp, path)
-    return total, steps + 1
-
-
-def make_train_envs(args, seed):
-    envs = ProcgenVectorEnv(args.num_envs, args.env_id, args.num_levels, args.start_level, args.distribution_mode, seed)
-    envs = gym.wrappers.vector.RecordEpisodeStatistics(envs)  # raw returns, before normalisation
-    envs = gym.wrappers.vector.NormalizeReward(envs, gamma=args.gamma)
-    return gym.wrappers.vector.ClipReward(envs, -10, 10)
-
-
-def make_test_envs(args, seed):
-    """The full level distribution of the same mode; no reward normalisation."""
-    envs = ProcgenVectorEnv(args.num_eval_envs, args.env_id, 0, 0, args.distribution_mode, seed)
-    return gym.wrappers.vector.RecordEpisodeStatistics(envs)
+GAMES = "bigfish bossfight caveflyer chaser climber coinrun dodgeball fruitbot heist jumper leaper maze miner ninja"
+GAMES = (*GAMES.split(), "plunder", "starpilot")
+MODES = ("easy", "hard", "extreme", "memory", "exploration")
 
 
 # Agent: IMPALA CNN (Espeholt et al., 2018), as in the Procgen paper.
@@ -771,26 +99,13 @@ class Agent(nn.Module):
         self.critic = layer_init(nn.Linear(256, 1), std=1.0)
 
     def forward(self, images):
-        """uint8 images [B, 64, 64, 3] -> (logits [B, A], values [B]), both float32.
-
-        The NHWC images are viewed as NCHW, which is channels_last memory."""
+        """uint8 images [B, 64, 64, 3] -> (logits [B, A], values [B]), both float32. The NHWC images are
+        viewed as NCHW, which is channels_last memory."""
         hidden = self.network(images.permute(0, 3, 1, 2).float() / 255.0)
         return self.actor(hidden).float(), self.critic(hidden).squeeze(-1).float()
 
 
 # Rollout and advantages
-
-
-def log_episodes(writer, infos, global_step, recent_returns=None, prefix="charts/"):
-    """The episodes that ended at this step (RecordEpisodeStatistics' info["episode"]); their returns are
-    also appended to recent_returns."""
-    if "episode" not in infos:
-        return
-    for i in np.flatnonzero(infos["_episode"]):
-        if recent_returns is not None:
-            recent_returns.append(infos["episode"]["r"][i])
-        writer.add_scalar(f"{prefix}episodic_return", infos["episode"]["r"][i], global_step)
-        writer.add_scalar(f"{prefix}episodic_length", infos["episode"]["l"][i], global_step)
 
 
 def rollout_value_sets(agent, obs, values, next_value, args, augment, aug_generator, autocast):
@@ -900,159 +215,6 @@ def minibatch_step(agent, optimizer, batch, mb_inds, args, augment, aug_generato
     return stats
 
 
-# Logging, videos, signals and the finite checks
-
-
-def start_tracking(args, run_path):
-    """--track: a Weights & Biases run that mirrors the TensorBoard logs, resumed with the run."""
-    if not args.track:
-        return None
-    import wandb
-
-    run_id = hashlib.sha1(os.path.abspath(run_path).encode()).hexdigest()[:16]  # the same on --resume
-    return wandb.init(
-        project=args.wandb_project_name,
-        entity=args.wandb_entity,
-        name=args.run_name,
-        id=run_id,
-        resume="allow",
-        config=vars(args),
-        sync_tensorboard=True,
-        save_code=True,
-    )
-
-
-def open_writer(args, run_path, checkpoint):
-    """TensorBoard's writer; on resume it drops what the stopped run logged after its checkpoint."""
-    writer = SummaryWriter(run_path, purge_step=checkpoint["global_step"] + 1 if checkpoint else None)
-    if checkpoint is None:
-        writer.add_text(
-            "hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in sorted(vars(args).items()))
-        )
-    return writer
-
-
-def catch_stop_signals():
-    """SIGINT / SIGTERM: finish the current update, checkpoint, exit; a second signal exits at once.
-    Returns the list the first signal goes into and the handlers to put back."""
-    stop_signal = []
-
-    def request_stop(signum, frame):
-        if stop_signal:
-            raise SystemExit(128 + signum)
-        stop_signal.append(signum)
-        print(
-            f"{signal.Signals(signum).name}: finishing this update, then checkpoint and exit "
-            f"(send it again to exit now)",
-            file=sys.stderr,
-            flush=True,
-        )
-
-    return stop_signal, {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
-
-
-def check_loss(stats, iteration, last_checkpoint):
-    """Stop, naming the non-finite terms, when a minibatch's loss is not finite (one host sync per minibatch)."""
-    if not torch.isfinite(stats["loss"]):
-        bad = [name for name, value in stats.items() if name != "loss" and not torch.isfinite(value)]
-        raise SystemExit(
-            f"{PROG}: error: non-finite {', '.join(bad) or 'loss (every term finite)'} at update {iteration}; "
-            f"stopped, last good checkpoint: {last_checkpoint}"
-        )
-
-
-def check_parameters(agent, iteration, last_checkpoint):
-    if not all(torch.isfinite(param).all() for param in agent.parameters()):
-        raise SystemExit(
-            f"{PROG}: error: non-finite parameters after update {iteration}; "
-            f"stopped, last good checkpoint: {last_checkpoint}"
-        )
-
-
-def log_update(
-    writer, args, iteration, global_step, lr, sps, stats, clipfracs, value_sets, returns, recent_returns, bae_stats
-):
-    """One update's scalars, under CleanRL's names, and its progress line."""
-    values = value_sets[0, :-1]
-    for name, value in bae_stats.items():  # BAE: how far its copies' values and its advantages are from GAE's
-        writer.add_scalar(f"charts/bae_{name}", value.item(), global_step)
-    y_pred, y_true = values.reshape(-1).cpu().numpy(), returns.reshape(-1).cpu().numpy()
-    var_y = np.var(y_true)
-    explained_var = np.nan if var_y == 0 else 1 - np.var(y_true - y_pred) / var_y
-    writer.add_scalar("charts/learning_rate", lr, global_step)
-    for name in (
-        "value_loss",
-        "policy_loss",
-        "entropy",
-        "old_approx_kl",
-        "approx_kl",
-        "drac_policy_reg",
-        "drac_value_reg",
-    ):
-        if name in stats:
-            writer.add_scalar(f"losses/{name}", stats[name].item(), global_step)
-    writer.add_scalar("losses/clipfrac", torch.stack(clipfracs).mean().item(), global_step)
-    writer.add_scalar("losses/explained_variance", explained_var, global_step)
-    writer.add_scalar("charts/SPS", sps, global_step)
-    recent_return = f"{np.mean(recent_returns):.{RETURN_DECIMALS}f}" if recent_returns else "n/a"
-    print(
-        f"update {iteration}/{args.num_iterations}  step {global_step}  SPS {sps}  "
-        f"return (last {RETURN_WINDOW} episodes) {recent_return}",
-        flush=True,
-    )
-
-
-def save_video(run_path, iteration, env, policy, seed, max_steps, tracking, global_step):
-    """An episode of policy on env to <run>/videos/update_<N>.mp4 (record_episode); printed, and with
-    --track logged to W&B."""
-    os.makedirs(os.path.join(run_path, "videos"), exist_ok=True)
-    path = os.path.join(run_path, "videos", f"update_{iteration:06d}.mp4")
-    episode_return, frames = record_episode(env, policy, path, seed, max_steps)
-    print(f"video: {path} ({frames} frames, return {episode_return:.1f})", flush=True)
-    if tracking is not None:
-        import wandb
-
-        tracking.log({"videos/episode": wandb.Video(path, format="mp4"), "global_step": global_step})
-
-
-def evaluate_test_levels(agent, test_envs, test_obs, args, writer, global_step, autocast):
-    """--eval-steps steps of the test environments (the full level distribution), their episodes carried over
-    between evaluations and logged as charts/test_episodic_return. Returns the next test observations.
-    Actions are sampled with a generator of its own: how often the test levels are played (--eval-every,
-    the extra evaluation after the last update) changes nothing in training."""
-    generator = torch.Generator(device=test_obs.device).manual_seed(args.seed * 100_003 + global_step)
-    with torch.inference_mode():
-        for _ in range(args.eval_steps):
-            with autocast():
-                logits = agent(test_obs)[0]
-            if args.eval_greedy:
-                action = logits.argmax(-1)
-            else:
-                action = torch.multinomial(torch.softmax(logits.float(), -1), 1, generator=generator)[:, 0]
-            test_obs_np, _, _, _, infos = test_envs.step(action.cpu().numpy())
-            test_obs = torch.as_tensor(test_obs_np, device=test_obs.device)
-            log_episodes(writer, infos, global_step, prefix="charts/test_")
-    return test_obs
-
-
-def video_policy(agent, seed, iteration, autocast):
-    """The current policy for a video, its actions sampled with a generator of its own."""
-    generator = torch.Generator().manual_seed(seed * 100_003 + iteration)
-    device = next(agent.parameters()).device
-
-    def policy(obs):
-        with torch.inference_mode(), autocast():
-            logits = agent(torch.as_tensor(obs, device=device)[None])[0]
-        return torch.multinomial(torch.softmax(logits.float().cpu(), -1), 1, generator=generator).item()
-
-    return policy
-
-
-def cpu_has_native_bf16():
-    """Whether oneDNN runs bfloat16 natively on this CPU (AVX-512 BF16 or AMX); elsewhere it is emulated."""
-    return torch.ops.mkldnn._is_mkldnn_bf16_supported()
-
-
 def main(argv=None):
     args = parse_args(argv)
     random.seed(args.seed)
@@ -1062,28 +224,27 @@ def main(argv=None):
     if args.num_threads is not None:
         torch.set_num_threads(args.num_threads)
     device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
+    args.bae_chunk, args.update_chunk = chunk_sizes(args, device)
     autocast = lambda: torch.autocast(device.type, dtype=torch.bfloat16, enabled=args.bf16)  # noqa: E731
     if args.bf16 and device.type == "cpu" and not cpu_has_native_bf16():
         print(
-            "warning: --bf16 on a CPU without native bfloat16 (no AVX-512 BF16 or AMX): it is emulated and float32 "
-            "is faster here (scripts/bench_procgen.py measures both)",
+            "warning: --bf16 on a CPU without native bfloat16 (no AVX-512 BF16 or AMX): it is emulated and "
+            "float32 is faster here (scripts/bench_procgen.py measures both)",
             file=sys.stderr,
         )
     aug_generator = torch.Generator(device=device).manual_seed(args.seed)
-    augment = augmentations.make(args.aug, "image")
-
-    checkpoint = resolve_run(args)
+    augment = augmentations.make(args.aug, AUG_KIND, **augmentation_params(args))
+    checkpoint, args.run_dir, args.run_name = resolve_run(args)
     run_path = writable_run_folder(args)
     args.git_commit = git_commit()  # logged with the hyperparameters: one code version per comparison
-    first_iteration, global_step = (
-        (1, 0) if checkpoint is None else (checkpoint["iteration"] + 1, checkpoint["global_step"])
-    )
+
+    first_iteration = 1 if checkpoint is None else checkpoint["iteration"] + 1
     # A resumed run starts fresh episodes: procgen can only be seeded when it is built.
     envs = make_train_envs(args, args.seed + first_iteration - 1)
     reward_normalizer = envs.env  # ClipReward(NormalizeReward(...))
     test_envs = make_test_envs(args, args.seed + 10_000 + first_iteration - 1)
     if args.capture_video:
-        make_render_env(args, args.seed)  # before training: one error line if videos cannot be made
+        make_render_env(args, args.seed).close()  # before training: one error line if videos cannot be made
     agent = Agent(envs.single_action_space.n).to(device, memory_format=torch.channels_last)
     optimizer = torch.optim.Adam(agent.parameters(), lr=args.learning_rate, eps=1e-5, fused=True)
 
@@ -1091,20 +252,17 @@ def main(argv=None):
     # uint8, scaled inside the model; slot T holds the observation after the rollout.
     obs = torch.zeros((T + 1, N, 64, 64, 3), dtype=torch.uint8, device=device)
     actions = torch.zeros((T, N), dtype=torch.long, device=device)
-    logprobs = torch.zeros((T, N), device=device)
-    values = torch.zeros((T, N), device=device)
-    rewards_host = np.zeros((T, N), dtype=np.float32)  # copied to the device once per rollout
-    dones_host = np.zeros((T, N), dtype=np.float32)
+    logprobs, values = torch.zeros((T, N), device=device), torch.zeros((T, N), device=device)
+    # Copied to the device once per rollout.
+    rewards_host, dones_host = np.zeros((T, N), dtype=np.float32), np.zeros((T, N), dtype=np.float32)
     recent_returns = deque(maxlen=RETURN_WINDOW)
+    stateful = {"agent": agent, "optimizer": optimizer, "return_rms": reward_normalizer.return_rms}
+    stateful["recent_returns"], generators = recent_returns, {"aug": aug_generator}
 
-    checkpoint_dir, last_checkpoint = os.path.join(run_path, "checkpoints"), None
+    global_step = 0
     if checkpoint is not None:
-        restore_training_state(checkpoint, agent, optimizer, reward_normalizer, aug_generator, recent_returns)
-        announce_resume(checkpoint, run_path, args)
-    tracking = start_tracking(args, run_path)  # before the writer: wandb mirrors what it writes
-    writer = open_writer(args, run_path, checkpoint)
-    stop_signal, previous_handlers = catch_stop_signals()
-
+        first_iteration, global_step = restore_state(checkpoint, stateful, generators, run_path, args)
+    run = RunOutputs(args, run_path, checkpoint)
     start_time, start_step = time.time(), global_step
     next_obs = torch.as_tensor(envs.reset()[0], device=device)
     next_done_host = np.zeros(N, dtype=np.float32)
@@ -1132,25 +290,17 @@ def main(argv=None):
                     next_obs = torch.as_tensor(next_obs_np, device=device)
                     rewards_host[step] = reward
                     next_done_host = np.logical_or(terminations, truncations).astype(np.float32)
-                    log_episodes(writer, infos, global_step, recent_returns)
+                    log_episodes(run.writer, infos, global_step, recent_returns)
 
                 obs[T] = next_obs
-                rewards = torch.as_tensor(rewards_host, device=device)
-                dones = torch.as_tensor(dones_host, device=device)
-                next_done = torch.as_tensor(next_done_host, device=device)
+                rewards, dones, next_done = (
+                    torch.as_tensor(x, device=device) for x in (rewards_host, dones_host, next_done_host)
+                )
                 with autocast():
                     next_value = agent(next_obs)[1]
-                value_sets = rollout_value_sets(
-                    agent, obs, values, next_value, args, augment, aug_generator, autocast
-                )  # [M+1, T+1, N]
+                value_sets = rollout_value_sets(agent, obs, values, next_value, args, augment, aug_generator, autocast)
                 advantages, returns = advantages_and_returns(args, rewards, value_sets, dones, next_done)
-                bae_stats = (
-                    {}
-                    if args.method != "bae"
-                    else bae_diagnostics(
-                        rewards, value_sets[:, :-1], dones, value_sets[:, -1], next_done, args.gamma, args.gae_lambda
-                    )
-                )
+                bae_stats = bae_stats_of(args, rewards, value_sets, dones, next_done)
 
             batch = {
                 "obs": obs[:T].reshape(-1, 64, 64, 3),
@@ -1166,77 +316,810 @@ def main(argv=None):
             for epoch in range(args.update_epochs):
                 b_inds = torch.randperm(args.batch_size, device=device)
                 for start in range(0, args.batch_size, args.minibatch_size):
-                    stats = minibatch_step(
-                        agent,
-                        optimizer,
-                        batch,
-                        b_inds[start : start + args.minibatch_size],
-                        args,
-                        augment,
-                        aug_generator,
-                        autocast,
-                    )
-                    check_loss(stats, iteration, last_checkpoint)
+                    mb_inds = b_inds[start : start + args.minibatch_size]
+                    stats = minibatch_step(agent, optimizer, batch, mb_inds, args, augment, aug_generator, autocast)
+                    check_loss(stats, iteration, run.last_checkpoint)
                     clipfracs.append(stats["clipfrac"])
                 if args.target_kl is not None and stats["approx_kl"] > args.target_kl:
                     break
-            check_parameters(agent, iteration, last_checkpoint)
+            check_parameters(agent, iteration, run.last_checkpoint)
 
             # Generalisation: the test levels, every --eval-every updates and after the last.
             if iteration % args.eval_every == 0 or iteration == args.num_iterations:
-                test_obs = evaluate_test_levels(agent, test_envs, test_obs, args, writer, global_step, autocast)
+                test_obs = evaluate_test_levels(agent, test_envs, test_obs, args, run.writer, global_step, autocast)
 
             sps = int((global_step - start_step) / (time.time() - start_time))
-            log_update(
-                writer,
-                args,
-                iteration,
-                global_step,
-                lr,
-                sps,
-                stats,
-                clipfracs,
-                value_sets,
-                returns,
-                recent_returns,
-                bae_stats,
-            )
-            if args.capture_video and (iteration in (1, args.num_iterations) or iteration % args.video_every == 0):
-                save_video(
-                    run_path,
-                    iteration,
-                    ProcgenRenderEnv(args, args.seed + iteration),
-                    video_policy(agent, args.seed, iteration, autocast),
-                    args.seed + iteration,
-                    args.video_max_steps,
-                    tracking,
-                    global_step,
-                )
-            if (
-                stop_signal
-                or iteration == args.num_iterations
-                or (args.checkpoint_every and iteration % args.checkpoint_every == 0)
-            ):
-                state = training_state(
-                    args, iteration, global_step, agent, optimizer, reward_normalizer, aug_generator, recent_returns
-                )
-                last_checkpoint = write_checkpoint(checkpoint_dir, iteration, state, writer)
-            if stop_signal:
-                print(f"stopped after update {iteration}; continue with --resume auto (checkpoint {last_checkpoint})")
+            scalars = update_scalars(lr, sps, stats, clipfracs, value_sets[0, :-1], returns, bae_stats)
+            video = lambda: video_episode(agent, args, iteration, autocast)  # noqa: E731
+            state = lambda: checkpoint_state(args, iteration, global_step, stateful, generators)  # noqa: E731
+            if run.end_update(iteration, global_step, scalars, recent_returns, video, state):
                 break
     finally:
-        for sig, handler in previous_handlers.items():
-            signal.signal(sig, handler)
+        run.close()
         envs.close()
         test_envs.close()
-        writer.close()
-        if tracking is not None:
-            tracking.finish()
-    if args.save_model and not stop_signal:
-        save_atomically({"args": vars(args), "agent": agent.state_dict()}, os.path.join(run_path, "model.pt"))
-    print(f"TensorBoard logs: {run_path}")
-    if stop_signal:
-        sys.exit(128 + stop_signal[0])
+    run.finish({"args": vars(args), "agent": agent.state_dict()})
+
+
+# Arguments
+
+
+class OneLineErrorParser(argparse.ArgumentParser):
+    """Bad input: one error line on stderr and exit status 2."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
+class DefaultsOnceFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """--help with each flag's default, once: a flag whose default is None states its own in its help."""
+
+    def _get_help_string(self, action):
+        return action.help if action.default is None else super()._get_help_string(action)
+
+
+class Number:
+    """An argparse type: an int or a float inside an interval such as "[1, inf)" or "(0, 1]"; nan and the
+    infinities never are (an open end at inf means: any finite value)."""
+
+    def __init__(self, kind, interval):
+        self.kind, self.interval = kind, interval
+        self.low, self.high = (float(bound) for bound in interval[1:-1].split(","))
+
+    def __call__(self, text):
+        try:
+            value = self.kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"expected {'an integer' if self.kind is int else 'a number'}, got {text!r}"
+            )
+        low_ok = value >= self.low if self.interval[0] == "[" else value > self.low
+        high_ok = value <= self.high if self.interval[-1] == "]" else value < self.high
+        if not (low_ok and high_ok and abs(value) < float("inf")):
+            raise argparse.ArgumentTypeError(f"must be in {self.interval}, got {text}")
+        return value
+
+
+SWITCH = argparse.BooleanOptionalAction
+COUNT, NON_NEGATIVE_INT = Number(int, "[1, inf)"), Number(int, "[0, inf)")
+POSITIVE, NON_NEGATIVE = Number(float, "(0, inf)"), Number(float, "[0, inf)")
+# (flag, type: a Number, SWITCH for --x/--no-x, str, or a tuple of choices; default; help) of where a run writes
+# and what it records, both scripts'
+RUN_FLAGS = [
+    ("--exp-name", str, os.path.basename(__file__)[: -len(".py")], "experiment name"),
+    ("--run-dir", str, "runs", "TensorBoard logs go to <run-dir>/<run name>"),
+    ("--run-name", str, None, "run folder name (default: <env>__<exp-name>__<method>__<seed>__<unix time>)"),
+    ("--resume", str, None, "a checkpoint path, or 'auto': the newest valid checkpoint of the same arguments"),
+    ("--save-model", SWITCH, False, "write the final model to <run>/model.pt (for scripts/evaluate.py)"),
+    ("--capture-video", SWITCH, False, "record an episode to <run>/videos/ after update 1, every N and the last"),
+    ("--video-every", COUNT, 200, "updates between videos (--capture-video)"),
+    ("--video-max-steps", COUNT, None, "end a recorded episode after this many steps (default: the whole episode)"),
+    ("--track", SWITCH, False, "also log to Weights & Biases (WANDB_MODE=offline: a local run)"),
+    ("--wandb-project-name", str, "bae-ppo", "Weights & Biases project (--track)"),
+    ("--wandb-entity", str, None, "Weights & Biases team or user (--track)"),
+]
+
+
+def usage_error(message):
+    """Bad input found after parsing (an unknown environment, a checkpoint): the parser's error line."""
+    OneLineErrorParser(prog=PROG).error(message)
+
+
+def build_parser():
+    return flag_parser(
+        [
+            ("--env-id", GAMES, "starpilot", "Procgen game"),
+            ("--distribution-mode", MODES, "easy", "Procgen difficulty"),
+            ("--num-levels", Number(int, "[0, 2147483648)"), 200, "training levels (0: all)"),
+            ("--start-level", Number(int, "[0, 2147483648)"), 0, "first training level"),
+            ("--method", METHODS, "bae", "advantage estimator / augmentation baseline"),
+            ("--seed", Number(int, SEED_RANGE), 1, "seed of python, numpy, torch and the environments"),
+            ("--total-timesteps", COUNT, 25_000_000, "environment steps to train for"),
+            ("--num-envs", COUNT, 64, "parallel training environments"),
+            ("--num-steps", COUNT, 256, "steps per environment per rollout"),
+            ("--num-minibatches", COUNT, 8, "minibatches per epoch"),
+            ("--update-epochs", COUNT, 3, "epochs over each rollout"),
+            ("--learning-rate", POSITIVE, 5e-4, "Adam learning rate"),
+            ("--anneal-lr", SWITCH, False, "anneal the learning rate linearly to 0"),
+            ("--gamma", Number(float, "(0, 1]"), 0.999, "discount factor"),
+            ("--gae-lambda", Number(float, "[0, 1]"), 0.95, "lambda of GAE and BAE"),
+            ("--norm-adv", SWITCH, True, "normalise advantages per minibatch"),
+            ("--clip-coef", POSITIVE, 0.2, "PPO surrogate clipping"),
+            ("--clip-vloss", SWITCH, True, "clip the value loss as PPO does"),
+            ("--ent-coef", NON_NEGATIVE, 0.01, "entropy bonus coefficient"),
+            ("--vf-coef", NON_NEGATIVE, 0.5, "value loss coefficient"),
+            ("--max-grad-norm", POSITIVE, 0.5, "gradient clipping norm"),
+            ("--target-kl", POSITIVE, None, "stop the epochs early past this approximate KL"),
+            (
+                "--aug",
+                str,
+                "cutout_color",
+                f"augmentation for bae/rad/drac: {', '.join(augmentations.names(AUG_KIND))}",
+            ),
+            *augmentation_flags(AUG_KIND, METHOD_AUG_DEFAULTS),
+            ("--bae-num-augs", COUNT, 1, "BAE: augmented copies M of the rollout (paper: 1)"),
+            (
+                "--bae-value-target",
+                ("mean", "clean", "original"),
+                "mean",
+                "BAE value target: mean = A_BAE + mean_i V_i, clean = A_BAE + V_0, "
+                "original = A_GAE + mean_i V_i (the authors' code)",
+            ),
+            ("--drac-coef", NON_NEGATIVE, 0.1, "DrAC: weight of the policy and value regularisers"),
+            (
+                "--bae-chunk",
+                COUNT,
+                None,
+                "BAE: images per value pass after the rollout (default: 2048 on CUDA, 128 on a CPU)",
+            ),
+            (
+                "--update-chunk",
+                COUNT,
+                None,
+                "images per forward/backward pass of the update (default: the minibatch on CUDA, 512 on a CPU)",
+            ),
+            ("--num-eval-envs", COUNT, 64, "test environments on the full level distribution"),
+            ("--eval-every", COUNT, 4, "evaluate on the test environments every N updates"),
+            ("--eval-steps", COUNT, 256, "steps per test environment per evaluation"),
+            ("--eval-greedy", SWITCH, False, "test with the argmax action (scripts/evaluate.py's --greedy)"),
+            ("--bf16", SWITCH, False, "run the network under bfloat16 autocast (CPU and CUDA)"),
+            ("--cuda", SWITCH, True, "use CUDA when available"),
+            ("--torch-deterministic", SWITCH, True, "torch.backends.cudnn.deterministic"),
+            ("--num-threads", COUNT, None, "torch CPU threads (default: torch's choice)"),
+            ("--checkpoint-every", NON_NEGATIVE_INT, 25, "checkpoint every N updates (0: only on stop and at the end)"),
+            *RUN_FLAGS,
+        ]
+    )
+
+
+def flag_parser(flags):
+    """The parser of a table of (flag, type, default, help)."""
+    p = OneLineErrorParser(prog=PROG, description=__doc__.splitlines()[0], formatter_class=DefaultsOnceFormatter)
+    for flag, kind, default, text in flags:
+        how = {"action": SWITCH} if kind is SWITCH else {"choices": kind} if isinstance(kind, tuple) else {"type": kind}
+        p.add_argument(flag, default=default, help=text, **how)
+    return p
+
+
+def augmentation_flags(kind, method_defaults):
+    """(flag, type, default, help) of --aug-<parameter> for every parameter of this kind's augmentations, with
+    augmentations.py's defaults (method_defaults: a method's own); unset until parse_args fills in --aug's."""
+    defaults = {}  # {parameter: {augmentation: default}}
+    for name in augmentations.names(kind):
+        for param, default in augmentations.defaults(name).items():
+            defaults.setdefault(param, {})[name] = default
+    flags = []
+    for param, by_aug in defaults.items():
+        example, bounds = next(iter(by_aug.values())), augmentations.PARAMETER_BOUNDS.get(param, "[0, inf)")
+        text = ", ".join(f"{default} for {name}" for name, default in by_aug.items())
+        text += "".join(f"; {method}: {own[param]}" for method, own in method_defaults.items() if param in own)
+        kind_of = SWITCH if isinstance(example, bool) else Number(type(example), bounds)
+        flags.append((f"--aug-{param.replace('_', '-')}", kind_of, None, f"--aug's {param} (default: {text})"))
+    return flags
+
+
+def chunk_sizes(args, device):
+    """(--bae-chunk, --update-chunk), the defaults by device: large on CUDA; on a CPU large batches run slower
+    (scripts/bench_value_pass.py), and the update's chunk bounds peak memory."""
+    on_cuda = device.type == "cuda"
+    return args.bae_chunk or (2048 if on_cuda else 128), args.update_chunk or (args.minibatch_size if on_cuda else 512)
+
+
+def parse_args(argv=None):
+    p = build_parser()
+    args = p.parse_args(argv)
+    if args.track and importlib.util.find_spec("wandb") is None:
+        p.error("--track needs Weights & Biases, which is not installed: pip install wandb")
+    derive_sizes(p, args)
+    resolve_augmentation(p, args, AUG_KIND, METHOD_AUG_DEFAULTS)
+    return args
+
+
+def derive_sizes(p, args):
+    """Batch, minibatch and update counts from the flags; one error line where they do not fit."""
+    args.batch_size = args.num_envs * args.num_steps
+    if args.batch_size % args.num_minibatches:
+        p.error(
+            f"--num-minibatches {args.num_minibatches} does not divide the batch "
+            f"num-envs x num-steps = {args.batch_size}"
+        )
+    if args.total_timesteps < args.batch_size:
+        p.error(f"--total-timesteps {args.total_timesteps} is less than one rollout ({args.batch_size} steps)")
+    args.minibatch_size = args.batch_size // args.num_minibatches
+    args.num_iterations = args.total_timesteps // args.batch_size
+
+
+def resolve_augmentation(p, args, kind, method_defaults):
+    """Check --aug and its parameter flags and fill in the defaults of the parameters it takes (the others stay
+    unset); one error line for a flag it does not take, an unordered range or parameters it cannot run with."""
+    try:
+        augmentations.make(args.aug, kind)
+    except ValueError as e:
+        p.error(str(e))
+    takes = augmentations.defaults(args.aug)
+    flag = lambda param: "--aug-" + param.replace("_", "-")  # noqa: E731
+    for param in {param for name in augmentations.names(kind) for param in augmentations.parameters(name)}:
+        if getattr(args, f"aug_{param}") is not None and param not in takes:
+            taken = ", ".join(map(flag, takes)) or "nothing"
+            p.error(f"{flag(param)} does not apply to --aug {args.aug} (it takes: {taken})")
+    for param, default in takes.items():
+        if getattr(args, f"aug_{param}") is None:
+            setattr(args, f"aug_{param}", method_defaults.get(args.method, {}).get(param, default))
+    for low, high in augmentations.ORDERED_PARAMETERS:
+        if low in takes and getattr(args, f"aug_{low}") > getattr(args, f"aug_{high}"):
+            p.error(f"{flag(low)} {getattr(args, f'aug_{low}')} is above {flag(high)} {getattr(args, f'aug_{high}')}")
+    probe = torch.zeros((2, 64, 64, 3), dtype=torch.uint8) if kind == "image" else torch.ones((2, 3))
+    try:
+        augmentations.make(args.aug, kind, **augmentation_params(args))(probe, torch.Generator().manual_seed(0))
+    except (ValueError, RuntimeError) as e:
+        p.error(f"--aug {args.aug} cannot run with {augmentation_params(args)}: {e}".splitlines()[0])
+
+
+def augmentation_params(args):
+    """--aug's parameters, from their flags."""
+    return {param: getattr(args, f"aug_{param}") for param in augmentations.parameters(args.aug)}
+
+
+# Environments and the test levels
+
+
+class ProcgenVectorEnv(gym.vector.VectorEnv):
+    """procgen's native gym3 vector env behind gymnasium's VectorEnv API.
+
+    Procgen resets a finished episode itself: the step that ends it returns the next episode's first frame
+    (SAME_STEP autoreset). Procgen does not expose the final frame, so ``info`` has no ``final_obs``;
+    ``info["level_seed"]`` gives each env's current level. Procgen cannot be reset or reseeded after it is
+    built: ``reset()`` returns the current observations.
+    """
+
+    metadata = {"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP}
+
+    def __init__(self, num_envs, env_name, num_levels, start_level, distribution_mode, seed):
+        with contextlib.redirect_stderr(io.StringIO()):  # procgen imports old gym, which prints a notice
+            from procgen import ProcgenGym3Env
+        self.env = ProcgenGym3Env(
+            num=num_envs,
+            env_name=env_name,
+            num_levels=num_levels,
+            start_level=start_level,
+            distribution_mode=distribution_mode,
+            rand_seed=seed,
+        )
+        self.num_envs = num_envs
+        self.single_observation_space = gym.spaces.Box(0, 255, (64, 64, 3), np.uint8)
+        self.single_action_space = gym.spaces.Discrete(15)
+        self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, num_envs)
+        self.action_space = gym.vector.utils.batch_space(self.single_action_space, num_envs)
+
+    def _info(self):
+        return {"level_seed": np.array([info["level_seed"] for info in self.env.get_info()])}
+
+    def reset(self, *, seed=None, options=None):
+        _, obs, _ = self.env.observe()
+        return obs["rgb"], self._info()
+
+    def step(self, actions):
+        self.env.act(np.asarray(actions, dtype=np.int32))
+        reward, obs, first = self.env.observe()
+        truncated = np.zeros(self.num_envs, dtype=bool)  # procgen's time limits end episodes as terminations
+        return obs["rgb"], reward, first, truncated, self._info()
+
+    def close(self):
+        self.env = None
+
+
+def make_train_envs(args, seed):
+    envs = ProcgenVectorEnv(args.num_envs, args.env_id, args.num_levels, args.start_level, args.distribution_mode, seed)
+    envs = gym.wrappers.vector.RecordEpisodeStatistics(envs)  # raw returns, before normalisation
+    envs = gym.wrappers.vector.NormalizeReward(envs, gamma=args.gamma)
+    return gym.wrappers.vector.ClipReward(envs, -10, 10)
+
+
+def make_test_envs(args, seed):
+    """The full level distribution of the same mode; no reward normalisation."""
+    envs = ProcgenVectorEnv(args.num_eval_envs, args.env_id, 0, 0, args.distribution_mode, seed)
+    return gym.wrappers.vector.RecordEpisodeStatistics(envs)
+
+
+def evaluate_test_levels(agent, test_envs, test_obs, args, writer, global_step, autocast):
+    """--eval-steps steps of the test environments (the full level distribution), their episodes carried over
+    between evaluations and logged as charts/test_episodic_return. Returns the next test observations.
+    Actions are sampled with a generator of its own: how often the test levels are played (--eval-every,
+    the extra evaluation after the last update) changes nothing in training."""
+    generator = torch.Generator(device=test_obs.device).manual_seed(args.seed * 100_003 + global_step)
+    with torch.inference_mode():
+        for _ in range(args.eval_steps):
+            with autocast():
+                logits = agent(test_obs)[0]
+            if args.eval_greedy:
+                action = logits.argmax(-1)
+            else:
+                action = torch.multinomial(torch.softmax(logits.float(), -1), 1, generator=generator)[:, 0]
+            test_obs_np, _, _, _, infos = test_envs.step(action.cpu().numpy())
+            test_obs = torch.as_tensor(test_obs_np, device=test_obs.device)
+            log_episodes(writer, infos, global_step, prefix="charts/test_")
+    return test_obs
+
+
+def cpu_has_native_bf16():
+    """Whether oneDNN runs bfloat16 natively on this CPU (AVX-512 BF16 or AMX); elsewhere it is emulated."""
+    return torch.ops.mkldnn._is_mkldnn_bf16_supported()
+
+
+class ProcgenRenderEnv(gym.Env):
+    """One Procgen env on the training levels with 512x512 rgb_array frames, for videos. Procgen cannot be
+    reset: an episode ends where procgen starts the next, so build one per episode."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 15}
+
+    def __init__(self, args, seed):
+        with contextlib.redirect_stderr(io.StringIO()):  # procgen imports old gym, which prints a notice
+            from procgen import ProcgenGym3Env
+        self.env = ProcgenGym3Env(
+            num=1,
+            env_name=args.env_id,
+            num_levels=args.num_levels,
+            start_level=args.start_level,
+            distribution_mode=args.distribution_mode,
+            rand_seed=seed,
+            render_mode="rgb_array",
+        )
+        self.observation_space = gym.spaces.Box(0, 255, (64, 64, 3), np.uint8)
+        self.action_space = gym.spaces.Discrete(15)
+
+    def reset(self, *, seed=None, options=None):
+        return self.env.observe()[1]["rgb"][0], {}
+
+    def step(self, action):
+        self.env.act(np.array([action], dtype=np.int32))
+        reward, obs, first = self.env.observe()
+        return obs["rgb"][0], float(reward[0]), bool(first[0]), False, {}
+
+    def render(self):
+        return self.env.get_info()[0]["rgb"]
+
+    def close(self):
+        self.env = None
+
+
+def make_render_env(args, seed):
+    """A ProcgenRenderEnv, with one error line if it cannot render or no video writer is installed."""
+    try:
+        with warnings.catch_warnings():  # imageio-ffmpeg 0.3 imports pkg_resources
+            warnings.simplefilter("ignore")
+            import imageio_ffmpeg
+        imageio_ffmpeg.get_ffmpeg_exe()
+        env = ProcgenRenderEnv(args, seed)
+        if np.asarray(env.render()).ndim != 3:
+            raise RuntimeError("procgen renders no rgb_array frames")
+    except Exception as e:
+        usage_error(f"--capture-video: cannot render {args.env_id} to video ({type(e).__name__}: {e})".splitlines()[0])
+    return env
+
+
+def video_episode(agent, args, iteration, autocast):
+    """(env, policy) of a video: a new render environment, the current policy with its actions sampled by a
+    generator of its own."""
+    generator = torch.Generator().manual_seed(args.seed * 100_003 + iteration)
+    device = next(agent.parameters()).device
+
+    def policy(obs):
+        with torch.inference_mode(), autocast():
+            logits = agent(torch.as_tensor(obs, device=device)[None])[0]
+        return torch.multinomial(torch.softmax(logits.float().cpu(), -1), 1, generator=generator).item()
+
+    return ProcgenRenderEnv(args, args.seed + iteration), policy
+
+
+def record_episode(env, policy, path, seed, max_steps=None):
+    """One episode of policy (observation -> action) on env, every frame from the reset on, as an MP4 at path
+    (H.264 through imageio-ffmpeg's ffmpeg; written to a temporary name, then renamed). Returns (return, frames)."""
+    import imageio_ffmpeg
+
+    tmp = f"{path}.tmp.mp4"
+    obs, _ = env.reset(seed=seed)
+    frame = np.ascontiguousarray(env.render())
+    fps = env.metadata.get("render_fps") or 30
+    video = imageio_ffmpeg.write_frames(tmp, frame.shape[1::-1], fps=fps, macro_block_size=1, ffmpeg_log_level="error")
+    video.send(None)
+    video.send(frame)
+    total, steps, done = 0.0, 0, False
+    while not done and steps != max_steps:
+        obs, reward, terminated, truncated, _ = env.step(policy(obs))
+        video.send(np.ascontiguousarray(env.render()))
+        total, steps, done = total + float(reward), steps + 1, terminated or truncated
+    video.close()
+    os.replace(tmp, path)
+    return total, steps + 1
+
+
+# Checkpoints
+
+# Arguments that may change when a run is resumed (where it writes, what it records, how fast the same update
+# runs); every other one must match.
+RESUMABLE_CHANGES = set(
+    "resume run_name run_dir checkpoint_every save_model cuda num_threads git_commit track wandb_project_name "
+    "wandb_entity capture_video video_every video_max_steps".split()
+) | {"bae_chunk", "update_chunk"}  # this script's own
+# Besides tensors and plain containers, checkpoints and models hold numpy arrays and scalars (normalisation
+# statistics, numpy's RNG state). Loading allows these types and nothing else: a file that would run code is refused.
+NUMPY_TYPES = [
+    np.core.multiarray._reconstruct,
+    np.core.multiarray.scalar,
+    np.ndarray,
+    np.dtype,
+    *(type(np.dtype(t)) for t in (np.float64, np.float32, np.uint32, np.int64)),
+]
+
+
+class CheckpointError(Exception):
+    pass
+
+
+def git_commit():
+    """The commit of this file's checkout, with '-dirty' if tracked files changed; None outside git."""
+
+    def git(*command):
+        folder = os.path.dirname(os.path.abspath(__file__))
+        return subprocess.run(
+            ["git", "-C", folder, *command], capture_output=True, text=True, check=True
+        ).stdout.strip()
+
+    try:
+        return git("rev-parse", "HEAD") + ("-dirty" if git("status", "--porcelain", "--untracked-files=no") else "")
+    except (OSError, subprocess.CalledProcessError):
+        return None
+
+
+def save_atomically(obj, path, on_failure=""):
+    """Write to a temporary file, then rename: a kill never leaves a half-written file. A write that fails (a
+    full disk) removes the temporary file and exits with one line, ending with on_failure."""
+    data = io.BytesIO()
+    torch.save(obj, data)  # in memory first: torch's file writer reports a full disk as an iostream error
+    tmp = f"{path}.tmp"
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data.getbuffer())
+        os.replace(tmp, path)
+    except OSError as e:
+        with contextlib.suppress(OSError):
+            os.remove(tmp)
+        raise SystemExit(f"{PROG}: error: could not write {path}: {e.strerror}{on_failure}") from None
+
+
+def names_a_callable(path):
+    """Whether the pickle of a file (torch's zip format, or a bare or legacy pickle), read as far as it parses,
+    names a callable to import: what a file that runs code on load must do."""
+    ops = set()
+    try:
+        if zipfile.is_zipfile(path):
+            with zipfile.ZipFile(path) as archive:
+                data = archive.read(next(n for n in archive.namelist() if n.endswith("data.pkl")))
+        else:
+            with open(path, "rb") as f:
+                data = f.read()
+        for op, _, _ in pickletools.genops(data):
+            ops.add(op.name)
+    except Exception:  # read up to where it stops parsing
+        pass
+    return bool({"GLOBAL", "STACK_GLOBAL", "INST", "OBJ"} & ops)
+
+
+def load_checkpoint(path):
+    """A checkpoint or model file, loaded without running code (weights_only); bad ones raise CheckpointError
+    with what the file is and what to pass instead."""
+    if os.path.isdir(path):
+        raise CheckpointError(f"{path} is a folder: pass a file in it, such as <run>/checkpoints/update_<N>.pt")
+    if not os.path.exists(path):
+        raise CheckpointError(f"{path}: no such file")
+    try:
+        with torch.serialization.safe_globals(NUMPY_TYPES):
+            saved = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:
+        if isinstance(e, pickle.UnpicklingError) and ("Unsupported global" in str(e) or names_a_callable(path)):
+            raise CheckpointError(
+                f"{path} holds objects other than tensors, numpy arrays and plain containers: "
+                "refused, loading it could run code"
+            ) from None
+        raise CheckpointError(f"checkpoint {path} is truncated or corrupt ({type(e).__name__})") from None
+    if not isinstance(saved, dict) or not isinstance(saved.get("args"), dict) or "agent" not in saved:
+        raise CheckpointError(f"{path} is not a checkpoint or model of these scripts (no arguments and agent in it)")
+    return saved
+
+
+def argument_conflicts(saved, current):
+    """The flags that differ from the checkpoint's and may not. The budget may: with a constant learning rate
+    nothing depends on it, so a run continued to a larger --total-timesteps is the run started with it."""
+    derived = {"batch_size", "minibatch_size", "num_iterations"}  # they follow from the flags compared
+    changeable = RESUMABLE_CHANGES | derived | (set() if current["anneal_lr"] else {"total_timesteps"})
+    return [
+        f"--{k.replace('_', '-')} {current[k]} (checkpoint: {saved.get(k)}"
+        + ("; --anneal-lr makes the schedule depend on it)" if k == "total_timesteps" else ")")
+        for k in sorted(current)
+        if k not in changeable and saved.get(k) != current[k]
+    ]
+
+
+def find_checkpoint(args):
+    """The checkpoint to resume and its path: --resume PATH, or for 'auto' the newest valid one under
+    --run-dir (of --run-name if given) whose arguments match; (None, None) when there is none."""
+    current = vars(args)
+    if args.resume != "auto":
+        checkpoint = load_checkpoint(args.resume)
+        if "iteration" not in checkpoint:
+            raise CheckpointError(
+                f"{args.resume} is a final model (--save-model), not a checkpoint: resume from "
+                "<run>/checkpoints/update_<N>.pt, or with --resume auto"
+            )
+        conflicts = argument_conflicts(checkpoint["args"], current)
+        if conflicts:
+            raise CheckpointError(f"arguments conflict with checkpoint {args.resume}: {'; '.join(conflicts)}")
+        return checkpoint, args.resume
+    pattern = os.path.join(args.run_dir, args.run_name or "*", "checkpoints", "update_*.pt")
+    conflicts = None
+    for path in sorted(glob.glob(pattern), key=os.path.getmtime, reverse=True):
+        try:
+            checkpoint = load_checkpoint(path)
+        except CheckpointError as e:
+            print(f"{e}; trying an older one", file=sys.stderr)
+            continue
+        conflicts = conflicts or argument_conflicts(checkpoint["args"], current)
+        if not argument_conflicts(checkpoint["args"], current):
+            return checkpoint, path
+    if args.run_name is not None and conflicts:  # the named run exists: never start another run in its folder
+        raise CheckpointError(f"arguments conflict with run {args.run_name}'s checkpoints: {'; '.join(conflicts)}")
+    return None, None
+
+
+def resolve_run(args):
+    """(checkpoint to resume or None, run dir, run name). The run folder is --run-dir/--run-name where named,
+    else the checkpoint's own, never the folder its arguments name (a copied or renamed run writes where it now
+    is), else a new name. Bad input exits with one line."""
+    checkpoint, run_dir, run_name = None, args.run_dir, args.run_name
+    if args.resume is not None:
+        try:
+            checkpoint, path = find_checkpoint(args)
+        except CheckpointError as e:
+            usage_error(str(e))
+    if checkpoint is not None and run_name is None:
+        checkpoints_dir = os.path.dirname(os.path.abspath(path))
+        if os.path.basename(checkpoints_dir) != "checkpoints":
+            usage_error(f"{path} is not in a run's checkpoints folder: name the run to continue with --run-name")
+        run_dir, run_name = os.path.split(os.path.dirname(checkpoints_dir))
+    if checkpoint is not None and checkpoint["iteration"] > args.num_iterations:
+        usage_error(
+            f"the checkpoint is after update {checkpoint['iteration']}, past --total-timesteps "
+            f"{args.total_timesteps} ({args.num_iterations} updates)"
+        )
+    if run_name is None:
+        run_name = f"{args.env_id.replace('/', '-')}__{args.exp_name}__{args.method}__{args.seed}__{int(time.time())}"
+    return checkpoint, run_dir, run_name
+
+
+def writable_run_folder(args):
+    """<run-dir>/<run name>; one error line where it cannot be created or written, checked before any env is
+    built (and removed again if new: a run refused later leaves nothing)."""
+    run_path = os.path.join(args.run_dir, args.run_name)
+    new = not os.path.exists(run_path)
+    try:
+        os.makedirs(run_path, exist_ok=True)
+        with tempfile.TemporaryFile(dir=run_path) as f:  # room for the first logs, or a full disk now
+            f.write(bytes(1 << 16))
+            f.flush()
+    except OSError as e:
+        usage_error(f"cannot write the run folder {run_path}: {e.strerror}")
+    if new:
+        os.rmdir(run_path)
+    return run_path
+
+
+# How a checkpoint reads and restores each kind of state: (type, read, restore). Restored in place: compiled CUDA
+# graphs hold the addresses of Adam's tensors.
+STATE_KINDS = [
+    ((nn.Module, torch.optim.Optimizer), lambda obj: obj.state_dict(), lambda obj, s: obj.load_state_dict(s)),
+    (torch.Generator, lambda obj: obj.get_state(), lambda obj, s: obj.set_state(s)),
+    (np.random.Generator, lambda obj: obj.bit_generator.state, lambda obj, s: setattr(obj.bit_generator, "state", s)),
+    (deque, list, lambda obj, s: obj.extend(s)),
+    (dict, dict, lambda obj, s: [t.copy_(v) for t, v in zip(tensors_of(obj), tensors_of(s))]),  # Adam's
+    (object, lambda obj: dict(vars(obj)), lambda obj, s: vars(obj).update(s)),  # running statistics
+]
+
+
+def tensors_of(state):
+    """The tensors of {name: tensor or list of tensors}, in order."""
+    return [t for value in state.values() for t in (value if isinstance(value, list) else [value])]
+
+
+def checkpoint_state(args, iteration, global_step, stateful, generators):
+    """What a checkpoint holds: the arguments, the progress, the state of stateful's objects and of every random
+    number generator: python's, numpy's, torch's, CUDA's and the script's own (generators)."""
+    read = lambda obj: next(read for kind, read, _ in STATE_KINDS if isinstance(obj, kind))(obj)  # noqa: E731
+    cuda = torch.cuda.get_rng_state_all() if torch.cuda.is_available() and args.cuda else None
+    rng = {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state(), "cuda": cuda}
+    state = {name: read(obj) for name, obj in stateful.items()}
+    rng |= {name: read(generator) for name, generator in generators.items()}
+    return {"args": vars(args), "iteration": iteration, "global_step": global_step, **state, "rng": rng}
+
+
+def restore_state(checkpoint, stateful, generators, run_path, args):
+    """Put a checkpoint's state (checkpoint_state) back into a new run's objects and say so; the first update to
+    run and the step count."""
+    restore = lambda obj, s: next(put for kind, _, put in STATE_KINDS if isinstance(obj, kind))(obj, s)  # noqa: E731
+    for name, obj in stateful.items():
+        restore(obj, checkpoint[name])
+    for name, generator in generators.items():
+        restore(generator, checkpoint["rng"][name])
+    random.setstate(checkpoint["rng"]["python"])
+    np.random.set_state(checkpoint["rng"]["numpy"])
+    torch.set_rng_state(checkpoint["rng"]["torch"])
+    if checkpoint["rng"]["cuda"] is not None and torch.cuda.is_available() and args.cuda:
+        torch.cuda.set_rng_state_all(checkpoint["rng"]["cuda"])
+    resumed, written_by = (
+        f"after update {checkpoint['iteration']} (step {checkpoint['global_step']})",
+        checkpoint["args"].get("git_commit"),
+    )
+    print(f"resuming {run_path} {resumed}; the environments start fresh episodes")
+    if written_by != args.git_commit:
+        print(
+            f"warning: the checkpoint was written by commit {written_by}, this code is {args.git_commit}",
+            file=sys.stderr,
+        )
+    return checkpoint["iteration"] + 1, checkpoint["global_step"]
+
+
+def write_checkpoint(checkpoint_dir, iteration, state, writer):
+    """state as <checkpoint_dir>/update_<iteration>.pt once the logs it covers are on disk; keeps the newest
+    two (the older is the fallback if the newest is damaged). Returns its path."""
+    os.makedirs(checkpoint_dir, exist_ok=True)
+    writer.flush()
+    path = os.path.join(checkpoint_dir, f"update_{iteration:06d}.pt")
+    previous = sorted(glob.glob(os.path.join(checkpoint_dir, "update_*.pt")))
+    save_atomically(state, path, f"; the last good checkpoint is {previous[-1] if previous else 'none'}")
+    for old in sorted(glob.glob(os.path.join(checkpoint_dir, "update_*.pt")))[:-2]:
+        os.remove(old)
+    return path
+
+
+# Logging, videos, signals and the finite checks
+
+
+def log_episodes(writer, infos, global_step, recent_returns=None, prefix="charts/"):
+    """The episodes that ended at this step (RecordEpisodeStatistics' info["episode"]); their returns are
+    also appended to recent_returns."""
+    if "episode" not in infos:
+        return
+    for i in np.flatnonzero(infos["_episode"]):
+        if recent_returns is not None:
+            recent_returns.append(infos["episode"]["r"][i])
+        writer.add_scalar(f"{prefix}episodic_return", infos["episode"]["r"][i], global_step)
+        writer.add_scalar(f"{prefix}episodic_length", infos["episode"]["l"][i], global_step)
+
+
+def bae_stats_of(args, rewards, value_sets, dones, last_done):
+    """BAE: how far its copies' values and its advantages are from GAE's (advantage.bae_diagnostics)."""
+    if args.method != "bae":
+        return {}
+    return bae_diagnostics(
+        rewards, value_sets[:, :-1], dones, value_sets[:, -1], last_done, args.gamma, args.gae_lambda
+    )
+
+
+def update_scalars(lr, sps, stats, clipfracs, values, returns, bae_stats):
+    """One update's scalars under CleanRL's names: {tag: value}."""
+    scalars = {f"charts/bae_{name}": value.item() for name, value in bae_stats.items()}
+    y_pred, y_true = values.reshape(-1).cpu().numpy(), returns.reshape(-1).cpu().numpy()
+    var_y = np.var(y_true)
+    scalars["charts/learning_rate"] = lr
+    losses = ("value_loss", "policy_loss", "entropy", "old_approx_kl", "approx_kl", "drac_policy_reg", "drac_value_reg")
+    scalars |= {f"losses/{name}": stats[name].item() for name in losses if name in stats}
+    scalars["losses/clipfrac"] = torch.stack(clipfracs).mean().item()
+    scalars["losses/explained_variance"] = np.nan if var_y == 0 else 1 - np.var(y_true - y_pred) / var_y
+    scalars["charts/SPS"] = sps
+    return scalars
+
+
+class RunOutputs:
+    """What a run writes into its folder: TensorBoard logs (mirrored to W&B with --track), videos, checkpoints
+    and the final model; and its stop signals: SIGINT or SIGTERM finishes the update, checkpoints and exits,
+    a second exits at once."""
+
+    def __init__(self, args, path, checkpoint):
+        self.args, self.path, self.last_checkpoint, self.stop_signal, self.tracking = args, path, None, [], None
+        if args.track:  # before the writer: wandb mirrors what it writes
+            import wandb
+
+            run_id = hashlib.sha1(os.path.abspath(path).encode()).hexdigest()[:16]  # the same on --resume
+            self.tracking = wandb.init(
+                project=args.wandb_project_name,
+                entity=args.wandb_entity,
+                name=args.run_name,
+                id=run_id,
+                resume="allow",
+                config=vars(args),
+                sync_tensorboard=True,
+                save_code=True,
+            )
+        # On resume the writer drops what the stopped run logged after its checkpoint.
+        self.writer = SummaryWriter(path, purge_step=checkpoint["global_step"] + 1 if checkpoint else None)
+        if checkpoint is None:
+            table = "\n".join(f"|{k}|{v}|" for k, v in sorted(vars(args).items()))
+            self.writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + table)
+        self.handlers = {sig: signal.signal(sig, self.request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+    def request_stop(self, signum, frame):
+        if self.stop_signal:
+            raise SystemExit(128 + signum)
+        self.stop_signal.append(signum)
+        name = signal.Signals(signum).name
+        print(
+            f"{name}: finishing this update, then checkpoint and exit (send it again to exit now)",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    def end_update(self, iteration, global_step, scalars, recent_returns, video, state):
+        """The end of every update: its scalars and progress line; a video (--capture-video) of video()'s
+        (env, policy); a checkpoint of state() every --checkpoint-every updates, after the last and on a stop
+        signal. True when a stop signal ends the run here."""
+        args = self.args
+        for tag, value in scalars.items():
+            self.writer.add_scalar(tag, value, global_step)
+        recent = f"{np.mean(recent_returns):.{RETURN_DECIMALS}f}" if recent_returns else "n/a"
+        print(
+            f"update {iteration}/{args.num_iterations}  step {global_step}  SPS {scalars['charts/SPS']}  "
+            f"return (last {RETURN_WINDOW} episodes) {recent}",
+            flush=True,
+        )
+        last = iteration == args.num_iterations
+        if args.capture_video and (iteration == 1 or last or iteration % args.video_every == 0):
+            os.makedirs(os.path.join(self.path, "videos"), exist_ok=True)
+            path = os.path.join(self.path, "videos", f"update_{iteration:06d}.mp4")
+            episode_return, frames = record_episode(*video(), path, args.seed + iteration, args.video_max_steps)
+            print(f"video: {path} ({frames} frames, return {episode_return:.1f})", flush=True)
+            if self.tracking is not None:
+                import wandb
+
+                self.tracking.log({"videos/episode": wandb.Video(path, format="mp4"), "global_step": global_step})
+        if self.stop_signal or last or (args.checkpoint_every and iteration % args.checkpoint_every == 0):
+            self.last_checkpoint = write_checkpoint(
+                os.path.join(self.path, "checkpoints"), iteration, state(), self.writer
+            )
+        if self.stop_signal:
+            print(f"stopped after update {iteration}; continue with --resume auto (checkpoint {self.last_checkpoint})")
+        return bool(self.stop_signal)
+
+    def close(self):
+        for sig, handler in self.handlers.items():
+            signal.signal(sig, handler)
+        self.writer.close()
+        if self.tracking is not None:
+            self.tracking.finish()
+
+    def finish(self, model):
+        """After the run: the final model (--save-model, unless stopped), where the logs are, the exit status."""
+        if self.args.save_model and not self.stop_signal:
+            save_atomically(model, os.path.join(self.path, "model.pt"))
+        print(f"TensorBoard logs: {self.path}")
+        if self.stop_signal:
+            sys.exit(128 + self.stop_signal[0])
+
+
+def check_loss(stats, iteration, last_checkpoint):
+    """Stop, naming the non-finite terms, when a minibatch's loss is not finite (one host sync per minibatch)."""
+    if not torch.isfinite(stats["loss"]):
+        bad = [name for name, value in stats.items() if name != "loss" and not torch.isfinite(value)]
+        raise SystemExit(
+            f"{PROG}: error: non-finite {', '.join(bad) or 'loss (every term finite)'} at update {iteration}; "
+            f"stopped, last good checkpoint: {last_checkpoint}"
+        )
+
+
+def check_parameters(agent, iteration, last_checkpoint):
+    if not all(torch.isfinite(param).all() for param in agent.parameters()):
+        raise SystemExit(
+            f"{PROG}: error: non-finite parameters after update {iteration}; "
+            f"stopped, last good checkpoint: {last_checkpoint}"
+        )
 
 
 if __name__ == "__main__":

@@ -1,6 +1,5 @@
 """ppo_continuous_bae.py: checkpoints, resume, signals, non-finite stops, evaluation."""
 
-import argparse
 import copy
 import errno
 import glob
@@ -131,16 +130,16 @@ def run_killed_after_checkpoint(module, monkeypatch, argv, iteration):
 
 
 def capture_resumed_states(module, monkeypatch):
-    """{run_dir: the state (training_state, less args) each later resume of module.main restored}."""
-    restore, resumed = module.restore_training_state, {}
+    """{run_dir: the state (checkpoint_state, less args) each later resume of module.main restored}."""
+    restore, resumed = module.restore_state, {}
 
-    def restore_and_capture(checkpoint, *objects):
-        restore(checkpoint, *objects)
-        args = argparse.Namespace(**checkpoint["args"])
-        state = module.training_state(args, checkpoint["iteration"], checkpoint["global_step"], *objects)
+    def restore_and_capture(checkpoint, stateful, generators, run_path, args):
+        progress = restore(checkpoint, stateful, generators, run_path, args)
+        state = module.checkpoint_state(args, checkpoint["iteration"], checkpoint["global_step"], stateful, generators)
         resumed[checkpoint["args"]["run_dir"]] = {k: copy.deepcopy(v) for k, v in state.items() if k != "args"}
+        return progress
 
-    monkeypatch.setattr(module, "restore_training_state", restore_and_capture)
+    monkeypatch.setattr(module, "restore_state", restore_and_capture)
     return resumed
 
 
@@ -325,20 +324,20 @@ def test_non_finite_loss_stops_naming_the_update_and_term(tmp_path):
 
 def greedy_returns(model_path, episodes):
     """Raw returns of the saved policy's mean action on episodes seeded 0, 1, ..., computed here
-    independently of scripts/evaluate.py."""
+    independently of scripts/evaluate.py (with the script's one normalisation)."""
     saved = ppo_continuous_bae.load_checkpoint(model_path)
     ppo_continuous_bae.register_envs()
     env = ppo_continuous_bae.make_env(saved["args"]["env_id"])()
     agent = ppo_continuous_bae.Agent(env.observation_space.shape[0], env.action_space.shape[0])
     agent.load_state_dict(saved["agent"])
-    mean, std = saved["obs_rms"]["mean"], np.sqrt(saved["obs_rms"]["var"] + 1e-8)
+    mean, var = saved["obs_rms"]["mean"], saved["obs_rms"]["var"]
     returns = []
     for seed in range(episodes):
         obs, _ = env.reset(seed=seed)
         total, done = 0.0, False
         while not done:
             with torch.no_grad():
-                action = agent.actor_mean(torch.as_tensor(np.clip((obs - mean) / std, -10, 10), dtype=torch.float32))
+                action = agent.actor_mean(torch.as_tensor(ppo_continuous_bae.normalize(obs, mean, var)))
             obs, reward, terminated, truncated, _ = env.step(np.clip(action.numpy(), -1, 1))
             total, done = total + reward, terminated or truncated
         returns.append(total)

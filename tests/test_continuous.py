@@ -303,15 +303,6 @@ def test_same_seed_gives_identical_first_update(tmp_path):
     assert first["losses/value_loss"][0] != third["losses/value_loss"][0]
 
 
-@pytest.mark.slow
-def test_bae_value_targets_differ(tmp_path):
-    losses = {
-        target: train(tmp_path / target, "--method", "bae", "--bae-value-target", target)["losses/value_loss"][0]
-        for target in ("mean", "clean", "original")
-    }
-    assert len(set(losses.values())) == 3
-
-
 @pytest.mark.parametrize(
     "flags,message",
     [
@@ -398,3 +389,14 @@ def test_a_non_finite_loss_of_finite_terms_is_named_as_the_loss(module):
     with pytest.raises(SystemExit) as stop:
         module.check_loss(stats, 3, None)
     assert "non-finite value_loss at update 3" in str(stop.value.code)
+
+
+def test_an_environment_without_continuous_actions_is_one_error_line_exit_2(tmp_path, capsys):
+    """Known only once built: the environment is closed again and the run refused like any bad input."""
+    with pytest.raises(SystemExit) as exit_info:
+        ppo_continuous_bae.main(["--env-id", "CartPole-v1", "--run-dir", str(tmp_path)])
+    assert exit_info.value.code == 2
+    assert capsys.readouterr().err.strip().splitlines() == [
+        "ppo_continuous_bae.py: error: CartPole-v1 has no continuous (Box) action space (see --help)"
+    ]
+    assert list(tmp_path.iterdir()) == []  # nothing written

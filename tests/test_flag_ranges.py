@@ -9,6 +9,7 @@ import math
 import evaluate
 import pytest
 
+import augmentations
 import ppo_continuous_bae
 import ppo_procgen_bae
 from conftest import usage_error_lines
@@ -88,3 +89,21 @@ def test_a_run_folder_that_cannot_be_written_is_one_line_before_any_env(name, tm
         monkeypatch.setattr(module.tempfile, "TemporaryFile", refuse)
         err = usage_error_lines(module.main, ["--run-dir", str(tmp_path / "runs")], monkeypatch, capsys, builders)
         assert len(err) == 1 and "cannot write the run folder" in err[0] and error.strerror in err[0], err
+
+
+@pytest.mark.parametrize("module", [ppo_continuous_bae, ppo_procgen_bae], ids=["continuous", "procgen"])
+def test_every_augmentation_parameter_is_a_flag_with_the_augmentations_own_default(module):
+    """augmentations.py is the one source of the parameters and their defaults (a method's own aside): the
+    parameters --aug takes are filled in, every other --aug-* stays unset."""
+    kind = module.AUG_KIND
+    every = {param for name in augmentations.names(kind) for param in augmentations.parameters(name)}
+    flags = {a.dest for a in module.build_parser()._actions}
+    assert {f"aug_{param}" for param in every} <= flags
+    for method in module.METHODS:
+        for name in augmentations.names(kind):
+            args = module.parse_args(["--method", method, "--aug", name])
+            own = module.METHOD_AUG_DEFAULTS.get(method, {})
+            for param in every:
+                taken = augmentations.defaults(name)
+                expected = own.get(param, taken[param]) if param in taken else None
+                assert getattr(args, f"aug_{param}") == expected, (method, name, param)

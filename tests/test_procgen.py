@@ -168,11 +168,16 @@ def test_observations_are_uint8_nhwc_and_model_takes_them():
 @pytest.mark.parametrize(
     "flags,message",
     [
-        (["--env-id", "starpilott"], "unknown Procgen game 'starpilott'"),
+        (["--env-id", "starpilott"], "argument --env-id: invalid choice: 'starpilott'"),
         (["--aug", "amplitude_scale"], "augmentation 'amplitude_scale' is for vector observations"),
         (["--num-levels", "-5"], "argument --num-levels: must be in [0, 2147483648), got -5"),
         (["--num-minibatches", "7"], "does not divide the batch"),
         (["--distribution-mode", "medium"], "invalid choice: 'medium'"),
+        (["--aug-box-min", "30", "--aug-box-max", "10"], "--aug-box-min 30 is above --aug-box-max 10"),
+        (["--aug-pad", "2"], "--aug-pad does not apply to --aug cutout_color (it takes: --aug-box-min, --aug-box-max"),
+        (["--aug", "flip", "--aug-p", "1.5"], "argument --aug-p: must be in [0, 1], got 1.5"),
+        (["--aug", "random_conv", "--aug-kernel-size", "4"], "random_conv's kernel_size must be odd"),
+        (["--aug", "random_conv", "--aug-kernel-size", "0"], "argument --aug-kernel-size: must be in [1, inf), got 0"),
     ],
 )
 def test_bad_input_one_error_line_exit_2_before_any_env(flags, message, monkeypatch, capsys):
@@ -245,9 +250,9 @@ def test_update_chunks_accumulate_the_whole_minibatch_gradient_and_statistics(tm
 
 
 def test_chunk_defaults_depend_on_the_device():
-    on_cuda = torch.cuda.is_available()
-    default, cpu = ppo_procgen_bae.parse_args([]), ppo_procgen_bae.parse_args(["--no-cuda"])
-    assert (default.bae_chunk, default.update_chunk) == ((2048, 2048) if on_cuda else (128, 512))
-    assert (cpu.bae_chunk, cpu.update_chunk) == (128, 512)
+    cpu, cuda = torch.device("cpu"), torch.device("cuda")
+    default = ppo_procgen_bae.parse_args([])
+    assert ppo_procgen_bae.chunk_sizes(default, cpu) == (128, 512)
+    assert ppo_procgen_bae.chunk_sizes(default, cuda) == (2048, default.minibatch_size) == (2048, 2048)
     given = ppo_procgen_bae.parse_args(["--bae-chunk", "500", "--update-chunk", "100"])
-    assert (given.bae_chunk, given.update_chunk) == (500, 100)
+    assert ppo_procgen_bae.chunk_sizes(given, cpu) == ppo_procgen_bae.chunk_sizes(given, cuda) == (500, 100)

@@ -2,7 +2,6 @@
 written twice; these tests fail when one copy changes and the other does not."""
 
 import ast
-import inspect
 import os
 
 import pytest
@@ -12,49 +11,75 @@ import ppo_procgen_bae
 from conftest import ROOT
 
 TWINS = (ppo_continuous_bae, ppo_procgen_bae)
-# Top-level definitions both scripts have that must differ, each for its reason. Every other definition
-# under the same name in both must be identical.
+# Top-level definitions and module constants both scripts have that must differ, each for its reason. Every
+# other one under the same name in both must be identical, to the character.
 MUST_DIFFER = {
+    "PROG": "each script's own name, in its error lines",
+    "AUG_KIND": "vector against image observations",
+    "METHOD_AUG_DEFAULTS": "the paper's BAE range for amplitude_scale; Procgen's methods share cutout_color's own",
+    "RETURN_WINDOW": "CleanRL's windows: 20 episodes of continuous control, 100 of Procgen's short ones",
+    "RETURN_DECIMALS": "continuous returns are in the hundreds, Procgen's in units",
+    "SEED_RANGE": "procgen's seeds are C ints, numpy's below 2**32",
+    "RESUMABLE_CHANGES": "each script's own flags of how the same update runs (the test below)",
     "build_parser": "each script's flags and the paper's per-task defaults (the shared flags: the test below)",
-    "parse_args": "each script's own checks across flags (environment ids, augmentation parameters, devices)",
-    "training_state": "the continuous optimiser is Adam written out, with observation statistics and action noise;"
-    " Procgen's is torch.optim.Adam with reward statistics only",
-    "restore_training_state": "the same difference, restoring",
+    "parse_args": "the continuous script's environments come from gymnasium's registry, Procgen's are a choice",
     "make_render_env": "DeepMind Control and PyBullet render through gymnasium; Procgen through its own env",
     "Agent": "an MLP with a Gaussian policy against the IMPALA CNN with a categorical one",
     "rollout_value_sets": "vectors are valued in one pass; images in chunks of --bae-chunk under bf16 autocast",
     "ppo_loss": "a Gaussian policy on a whole minibatch against a categorical one on an --update-chunk, autocast",
     "minibatch_step": "compiled loss, autograd.grad and Adam in one graph against accumulated chunked backward"
     " passes and fused Adam",
-    "video_policy": "numpy actor on normalised observations against the CNN's logits",
     "main": "the two loops differ by their data (host numpy rollout against device tensors, test levels)",
 }
 
 
-def top_level_definitions(module):
-    tree = ast.parse(open(os.path.join(ROOT, os.path.basename(module.__file__))).read())
-    return {node.name for node in tree.body if isinstance(node, (ast.FunctionDef, ast.ClassDef))}
+def definitions(module):
+    """{name: source} of the module's top-level functions, classes and assigned constants."""
+    source = open(os.path.join(ROOT, os.path.basename(module.__file__))).read()
+    found = {}
+    for node in ast.parse(source).body:
+        if isinstance(node, (ast.FunctionDef, ast.ClassDef)):
+            names = [node.name]
+        elif isinstance(node, ast.Assign):
+            names = [n.id for t in node.targets for n in ast.walk(t) if isinstance(n, ast.Name)]
+        else:
+            continue
+        for name in names:
+            found[name] = ast.get_source_segment(source, node)
+    return found
 
 
+SOURCES = [definitions(module) for module in TWINS]
+BOTH = set(SOURCES[0]) & set(SOURCES[1])
+SHARED = sorted(BOTH - set(MUST_DIFFER))
 # Resumable arguments only one script has.
 OWN_RESUMABLE = {ppo_continuous_bae: {"compile"}, ppo_procgen_bae: {"bae_chunk", "update_chunk"}}
-SHARED = sorted(set.intersection(*map(top_level_definitions, TWINS)) - set(MUST_DIFFER))
 
 
 def test_the_twins_share_most_of_their_plumbing():
-    assert len(SHARED) >= 20 and set(MUST_DIFFER) <= set.intersection(*map(top_level_definitions, TWINS))
+    assert len(SHARED) >= 40 and set(MUST_DIFFER) <= BOTH
+    assert {"METHODS", "NUMPY_TYPES", "RUN_FLAGS", "STATE_KINDS", "RunOutputs"} <= set(SHARED)
 
 
 @pytest.mark.parametrize("name", SHARED)
-def test_every_definition_both_scripts_have_is_identical(name):
-    continuous, procgen = (inspect.getsource(getattr(module, name)) for module in TWINS)
+def test_every_definition_and_constant_both_scripts_have_is_identical(name):
+    continuous, procgen = (sources[name] for sources in SOURCES)
     assert continuous == procgen, f"{name} differs between the two scripts (or add it to MUST_DIFFER, with its reason)"
 
 
 @pytest.mark.parametrize("name", sorted(MUST_DIFFER))
 def test_the_definitions_that_must_differ_do(name):
-    continuous, procgen = (inspect.getsource(getattr(module, name)) for module in TWINS)
+    continuous, procgen = (sources[name] for sources in SOURCES)
     assert continuous != procgen, f"{name} is identical in both scripts: take it off MUST_DIFFER"
+
+
+def test_both_mains_end_every_update_and_the_run_through_the_twin_outputs():
+    """The end of an update (scalars, progress line, video, checkpoint, stop) and of the run (model, exit status)
+    is RunOutputs' in both scripts, not a copy in each main."""
+    for sources in SOURCES:
+        main = sources["main"]
+        assert main.count("run.end_update(") == 1 and main.count("run.finish(") == 1
+        assert "write_checkpoint" not in main and "add_scalar" not in main and "sys.exit" not in main
 
 
 def test_resumable_arguments_differ_only_by_each_scripts_own():
@@ -62,34 +87,32 @@ def test_resumable_arguments_differ_only_by_each_scripts_own():
     assert continuous == procgen
     for module in TWINS:
         assert OWN_RESUMABLE[module] <= module.RESUMABLE_CHANGES
+        assert OWN_RESUMABLE[module] <= {a.dest for a in module.build_parser()._actions}
 
 
 def test_shared_flags_have_the_same_defaults_and_help():
     """Flags both scripts take mean the same in both, apart from the paper's per-task defaults."""
     per_task = {
-        "env_id",
-        "total_timesteps",
-        "num_envs",
-        "num_steps",
-        "num_minibatches",
-        "update_epochs",
-        "learning_rate",
-        "anneal_lr",
-        "gamma",
-        "ent_coef",
-        "aug",
-        "checkpoint_every",
-        "num_threads",
-        "exp_name",
-        "bae_value_target",
-        "aug_std",
+        "env_id",  # a gymnasium id against a Procgen game
+        "total_timesteps",  # the paper's budgets: 2M steps of continuous control, 25M of Procgen
+        *("num_envs", "num_steps", "num_minibatches", "update_epochs", "learning_rate", "anneal_lr", "gamma"),
+        "ent_coef",  # with the line above: the paper's PPO settings per task
+        "aug",  # amplitude_scale against cutout_color
+        "checkpoint_every",  # Procgen's updates are longer
+        "num_threads",  # one thread suits a 64-64 MLP; the CNN takes torch's choice
+        "exp_name",  # each script's name
         "cuda",  # the continuous script stays on the CPU unless asked: its CUDA path has never been run
         "seed",  # SEED_RANGE: procgen's seeds are C ints, numpy's below 2**32
     }
     actions = [{a.dest: a for a in module.build_parser()._actions} for module in TWINS]
-    shared = (set(actions[0]) & set(actions[1])) - per_task - {"help"}
-    assert len(shared) > 15
-    for dest in sorted(shared):
+    shared = (set(actions[0]) & set(actions[1])) - {"help"}
+    assert set(per_task) <= shared and len(shared - set(per_task)) > 15
+    for dest in sorted(shared - set(per_task)):
         first, second = actions[0][dest], actions[1][dest]
         assert (first.default, first.help, type(first)) == (second.default, second.help, type(second)), dest
         assert getattr(first.type, "interval", first.type) == getattr(second.type, "interval", second.type), dest
+    for dest in per_task:
+        first, second = (
+            (a.default, a.help, getattr(a.type, "interval", a.type)) for a in (actions[0][dest], actions[1][dest])
+        )
+        assert first != second, f"{dest} is the same in both now: take it off per_task"
