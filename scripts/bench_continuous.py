@@ -38,7 +38,9 @@ import time
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
-METHODS = ("gae", "bae", "rad", "drac")
+from scripts.tensorboard_logs import training_methods  # noqa: E402
+
+METHODS = training_methods()
 ENV_IDS = ("dm_control/cartpole-three_poles-v0", "HalfCheetahBulletEnv-v0")
 STEPS_PER_UPDATE = 2048
 

@@ -28,11 +28,14 @@ import sys
 import tempfile
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+from scripts.tensorboard_logs import training_methods  # noqa: E402
+
+METHODS = training_methods()
 
 
 def child(flags):
     """Run one training in this process, then print its SPS and peak RSS as JSON."""
-    sys.path.insert(0, ROOT)
     import ppo_procgen_bae
     from scripts.tensorboard_logs import read_scalars
 
@@ -49,7 +52,6 @@ def time_optimizer_steps(rounds, steps=200):
 
     import torch
 
-    sys.path.insert(0, ROOT)
     import ppo_procgen_bae
 
     torch.manual_seed(0)
@@ -79,7 +81,6 @@ def time_cnn_passes(rounds, images):
 
     import torch
 
-    sys.path.insert(0, ROOT)
     import ppo_procgen_bae
 
     torch.manual_seed(0)
@@ -120,8 +121,8 @@ def main():
     p.add_argument(
         "--methods",
         nargs="+",
-        default=["gae", "bae", "rad", "drac"],
-        choices=["gae", "bae", "rad", "drac"],
+        default=list(METHODS),
+        choices=METHODS,
         help="methods to time",
     )
     p.add_argument(

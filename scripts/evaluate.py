@@ -39,8 +39,7 @@ def evaluate_continuous(train_args, saved, args):
     def policy(obs):
         if args.uniform_random:
             return rng.uniform(low, high)
-        normalised = np.clip((obs - obs_rms["mean"]) / np.sqrt(obs_rms["var"] + 1e-8), -10, 10)
-        x = torch.as_tensor(normalised, dtype=torch.float32)[None]
+        x = torch.as_tensor(ppo_continuous_bae.normalize(obs, obs_rms["mean"], obs_rms["var"]))[None]
         return np.clip((agent.actor_mean(x) if args.greedy else agent.get_dist(x).sample())[0].numpy(), low, high)
 
     returns = []

@@ -39,7 +39,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from tensorboard_logs import read_scalars  # noqa: E402
+from tensorboard_logs import read_scalars, training_methods  # noqa: E402
 
 METRICS = {
     "train_return": ("charts/episodic_return", "train return"),
@@ -49,7 +49,7 @@ METRICS = {
 }
 SPS_TAG = "charts/SPS"
 TAGS = {tag for tag, _ in METRICS.values()} | {SPS_TAG}
-METHOD_ORDER = ["gae", "bae", "rad", "drac"]
+METHOD_ORDER = list(training_methods())
 SCORES = {  # comparison.md's scores: name -> seed_rows column
     "final": "final",
     "whole-run mean": "whole_run_mean",
@@ -57,13 +57,14 @@ SCORES = {  # comparison.md's scores: name -> seed_rows column
     "policy loss": "policy_loss_mean",
 }
 REFERENCES = ("gae", "bae")  # every table gives P(method > each of these)
-COLOURS = {"gae": "tab:blue", "bae": "tab:red", "rad": "tab:green", "drac": "tab:purple"}
+COLOURS = dict(zip(METHOD_ORDER, ["tab:blue", "tab:red", "tab:green", "tab:purple", "tab:gray", "black"]))
 VARIANT_COLOURS = ["tab:orange", "tab:brown", "tab:pink", "tab:olive", "tab:cyan"]
 
 
 def parse_run_name(name):
     """(env, method, seed) from a run folder name, or None for other folders. A method is one of METHOD_ORDER
-    or a variant of one, <method>-<label> (scripts/sweep.sh --label), e.g. bae-authors."""
+    or a variant of one, <method>-<label> (scripts/sweep.sh --label), e.g. bae-authors; a run of another method
+    raises ValueError."""
     parts = name.split("__")
     if len(parts) == 3:
         env, method, seed = parts
@@ -72,8 +73,10 @@ def parse_run_name(name):
     else:
         return None
     base, _, variant = method.partition("-")
-    if base not in METHOD_ORDER or (method != base and not variant.isalnum()) or not seed.isdigit():
+    if (method != base and not variant.isalnum()) or not seed.isdigit():
         return None
+    if base not in METHOD_ORDER:  # a run this tool cannot place: refused, never dropped
+        raise ValueError(f"run {name}: unknown method '{base}' (the training scripts': {', '.join(METHOD_ORDER)})")
     return env, method, int(seed)
 
 
@@ -105,7 +108,11 @@ def read_run(path):
 
 def run_folders(runs_dir):
     """{folder name: (env, method, seed)} of the run folders in runs_dir, by name."""
-    keys = {name: parse_run_name(name) for name in sorted(os.listdir(runs_dir))}
+    try:
+        keys = {name: parse_run_name(name) for name in sorted(os.listdir(runs_dir))}
+    except ValueError as e:
+        print(f"plot.py: error: {e}", file=sys.stderr)
+        sys.exit(2)
     return {name: key for name, key in keys.items() if key and os.path.isdir(os.path.join(runs_dir, name))}
 
 

@@ -79,7 +79,6 @@ code=$(cd "$code" && pwd)
 [ -z "$time_limit" ] || [[ "$time_limit" =~ ^([0-9]+-)?[0-9]+(:[0-9]{2}){0,2}$ ]] \
   || die "--time must be Slurm's [D-]HH:MM:SS, got '$time_limit'"
 
-methods=(gae bae rad drac)
 case "$preset" in
   paper-procgen) script=ppo_procgen_bae.py; envs=(starpilot miner); default_seeds=3; default_total=25000000
                  preset_flags=(--bf16) ;;
@@ -91,6 +90,9 @@ case "$preset" in
          default_total=128; preset_flags=(--num-steps 64 --num-minibatches 2 --update-epochs 1) ;;
   *) die "unknown preset '$preset' (choose from: paper-procgen, paper-dmc, paper-pybullet, smoke)" ;;
 esac
+# The methods are the script's own (its line METHODS = ("gae", ...)).
+read -r -a methods <<< "$(sed -n 's/^METHODS = (\([^)]*\)).*/\1/p' "$code/$script" | tr -d '",')"
+[ ${#methods[@]} -gt 0 ] || die "$code/$script has no METHODS line"
 [ -z "$only_envs" ] || IFS=, read -r -a envs <<< "$only_envs"
 if [ -n "$only_methods" ]; then
   IFS=, read -r -a chosen <<< "$only_methods"

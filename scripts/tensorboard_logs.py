@@ -1,4 +1,5 @@
-"""Scalars from the TensorBoard event files of one run (for plot.py, the benchmarks and the tests).
+"""Scalars from the TensorBoard event files of one run (for plot.py, the benchmarks and the tests), and the
+training scripts' methods.
 
 The event files are read directly, record by record, instead of through TensorBoard's EventAccumulator,
 whose pure-Python record reader and checksums make it several times slower on a sweep's logs
@@ -6,6 +7,7 @@ whose pure-Python record reader and checksums make it several times slower on a 
 tests/test_sweep_and_plot.py compares the two.
 """
 
+import ast
 import os
 import struct
 
@@ -52,3 +54,13 @@ def read_scalars(run_path, wall_time=False, tags=None):
             elif kind == "session_log" and event.session_log.status == start_status:
                 scalars = {tag: [e for e in events if e[0] < event.step] for tag, events in scalars.items()}
     return {tag: events for tag, events in scalars.items() if events}
+
+
+def training_methods():
+    """The training scripts' METHODS (tests/test_twins.py keeps both the same), read from the source of
+    ppo_continuous_bae.py: no torch to import for a figure or a --help."""
+    with open(os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "ppo_continuous_bae.py")) as f:
+        assigned = {
+            getattr(n.targets[0], "id", None): n.value for n in ast.parse(f.read()).body if isinstance(n, ast.Assign)
+        }
+    return ast.literal_eval(assigned["METHODS"])

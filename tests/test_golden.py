@@ -23,11 +23,11 @@ import tempfile
 import pytest
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "scripts"))
-from tensorboard_logs import read_scalars  # noqa: E402
+from tensorboard_logs import read_scalars, training_methods  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 RECORD = os.path.join(ROOT, "tests", "data", "golden_scalars.json")
-METHODS = ("gae", "bae", "rad", "drac")
+METHODS = training_methods()
 CONFIGS = {  # 2 updates each; Cartpole's first episode ends at step 1000
     "continuous": (
         "ppo_continuous_bae.py",

@@ -14,6 +14,7 @@ from torch.utils.tensorboard import SummaryWriter
 from conftest import ROOT, same_table
 
 SWEEP = os.path.join(ROOT, "scripts", "sweep.sh")
+METHODS_LINE = 'METHODS = ("gae", "bae", "rad", "drac")\n'  # what sweep.sh reads from a --code checkout's script
 
 
 SLOW = pytest.mark.slow
@@ -301,7 +302,9 @@ def test_a_labelled_variant_gets_its_own_rows_colour_and_p_against_gae_and_bae(t
             writer.add_scalar("charts/episodic_return", 0.0 if episode < 18 else final, (episode + 1) * 100)
         writer.close()
     assert plot.parse_run_name("envA__bae-authors__1") == ("envA", "bae-authors", 1)
-    assert plot.parse_run_name("envA__ppo-authors__1") is None and plot.parse_run_name("envA__bae-__1") is None
+    assert plot.parse_run_name("envA__bae-__1") is None and plot.parse_run_name("logs") is None
+    with pytest.raises(ValueError, match="run envA__ppo-authors__1: unknown method 'ppo'"):
+        plot.parse_run_name("envA__ppo-authors__1")
     assert plot.ordered(["drac", "bae-authors", "gae", "bae"]) == ["gae", "bae", "bae-authors", "drac"]
     out = tmp_path / "out"
     run_plot(str(tmp_path / "runs"), str(out), 200)
@@ -394,6 +397,20 @@ def test_plot_refuses_a_folder_without_runs(tmp_path):
     assert result.returncode == 2 and "no run folders" in result.stderr
 
 
+def test_plot_refuses_a_run_of_a_method_the_scripts_do_not_have(tmp_path):
+    """A run plot.py cannot place is refused in one line, never dropped from the figures and tables."""
+    for name in ("envA__gae__1", "envA__ppo__1", "logs"):
+        (tmp_path / name).mkdir()
+    result = subprocess.run(
+        [sys.executable, os.path.join(ROOT, "scripts", "plot.py"), str(tmp_path), "--out", str(tmp_path / "out")],
+        capture_output=True,
+        text=True,
+    )
+    assert result.returncode == 2 and result.stderr.strip().splitlines() == [
+        "plot.py: error: run envA__ppo__1: unknown method 'ppo' (the training scripts': gae, bae, rad, drac)"
+    ]
+
+
 def test_envs_selects_a_subset_of_the_preset():
     result = sweep("paper-pybullet", "--dry-run", "--envs", "HalfCheetahBulletEnv-v0", "--seeds", "3")
     lines = result.stdout.strip().splitlines()
@@ -423,7 +440,7 @@ def test_paper_budget_blocks_run_in_order_on_the_frozen_code_and_unknown_blocks_
     script = os.path.join(ROOT, "scripts", "paper_budget.sh")
     frozen = tmp_path / "frozen"
     frozen.mkdir()
-    (frozen / "ppo_continuous_bae.py").touch()
+    (frozen / "ppo_continuous_bae.py").write_text(METHODS_LINE)
     result = subprocess.run(
         ["bash", script, "--dry-run", "--no-check", "--code", str(frozen), str(tmp_path), "1", "2", "6", "8", "9"],
         capture_output=True,
@@ -470,7 +487,7 @@ def test_paper_budget_blocks_run_in_order_on_the_frozen_code_and_unknown_blocks_
         )
         == 150
     )
-    (frozen / "ppo_procgen_bae.py").touch()
+    (frozen / "ppo_procgen_bae.py").write_text(METHODS_LINE)
     block_11 = subprocess.run(
         ["bash", script, "--dry-run", "--no-check", "--code", str(frozen), str(tmp_path), "11"],
         capture_output=True,
@@ -497,7 +514,7 @@ def test_paper_budget_lanes_run_every_run_once_two_at_a_time_without_waiting_at_
     fake.chmod(0o755)
     frozen = tmp_path / "frozen"
     frozen.mkdir()
-    (frozen / "ppo_continuous_bae.py").touch()
+    (frozen / "ppo_continuous_bae.py").write_text(METHODS_LINE)
     env = {**os.environ, "PYTHON": str(fake), "FAKE_CALLS": str(tmp_path / "calls")}
     script = os.path.join(ROOT, "scripts", "paper_budget.sh")
     result = subprocess.run(
@@ -529,7 +546,7 @@ def test_seeds_as_a_count_a_range_or_a_list(seeds, expected):
 
 
 def test_a_label_names_a_variant_and_code_picks_the_training_scripts(tmp_path):
-    (tmp_path / "ppo_continuous_bae.py").touch()
+    (tmp_path / "ppo_continuous_bae.py").write_text(METHODS_LINE)
     result = sweep(
         "smoke",
         "--dry-run",
@@ -547,6 +564,15 @@ def test_a_label_names_a_variant_and_code_picks_the_training_scripts(tmp_path):
     line = result.stdout.strip()
     assert "--run-name dm_control-cartpole-three_poles-v0__bae-authors__1 " in line
     assert f"{tmp_path}/ppo_continuous_bae.py --env-id" in line and "--method bae " in line
+
+
+def test_the_methods_are_the_training_scripts_own(tmp_path):
+    """sweep.sh's methods are the METHODS of the --code checkout's script: a method added there is swept."""
+    (tmp_path / "ppo_continuous_bae.py").write_text('METHODS = ("gae", "new")\n')
+    every = sweep("smoke", "--dry-run", "--no-check", "--code", str(tmp_path))
+    assert [line.split(" --method ")[1].split()[0] for line in every.stdout.splitlines()] == ["gae", "new"]
+    refused = sweep("smoke", "--dry-run", "--no-check", "--code", str(tmp_path), "--methods", "bae")
+    assert refused.returncode == 2 and "unknown method 'bae' (choose from: gae new)" in refused.stderr
 
 
 def test_a_run_started_again_appends_to_its_log(tmp_path):
@@ -628,7 +654,11 @@ def test_results_md_quotes_the_committed_per_task_table():
     [
         # These import the training script (a few seconds each): slow.
         pytest.param(["paper-dmc", "--envs", "NoSuchEnv-v0"], "unknown environment id 'NoSuchEnv-v0'", marks=SLOW),
-        pytest.param(["paper-procgen", "--envs", "dm_control/quadruped-run-v0"], "unknown Procgen game", marks=SLOW),
+        pytest.param(
+            ["paper-procgen", "--envs", "dm_control/quadruped-run-v0"],
+            "invalid choice: 'dm_control/quadruped-run-v0'",
+            marks=SLOW,
+        ),
         pytest.param(["paper-dmc", "--seeds", "1", "--", "--bogus"], "unrecognized arguments: --bogus", marks=SLOW),
         pytest.param(
             ["paper-dmc", "--seeds", "1", "--", "--clip-coef", "-1"], "--clip-coef: must be in (0, inf)", marks=SLOW
