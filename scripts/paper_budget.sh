@@ -16,6 +16,8 @@
 #  10  HalfCheetah, the BAE variants below, seeds 1-5
 #  11  Procgen starpilot, gae and bae, seeds 1-5, float32 (--no-bf16), in rounds: every run to 0.5M steps,
 #      then every run continued to 1M, 1.5M and 2M; each round's final models kept as model_<steps>.pt
+#  12  Cartpole Three Poles and HalfCheetah, seed 1, the default BAE again (bae-diag): on the study's code it
+#      logs the charts/bae_* diagnostics over 2M steps, the default's dose beside the variants'
 # bae-authors is --method bae --bae-value-target original --aug-low 0.6 --aug-high 1.2. The variants of
 # blocks 9-10 span how far BAE moves the advantages from GAE's (charts/bae_advantage_distance):
 # bae-m4 --bae-num-augs 4; bae-wide --aug-low 0.2 --aug-high 1.8 (scaling with mean 1); bae-noise
@@ -41,7 +43,7 @@ while [ $# -gt 0 ]; do
 done
 [ $# -ge 1 ] || { usage >&2; exit 2; }
 run_dir=$1; shift
-all_blocks=(1 2 3 4 5 6 7 8 9 10 11)
+all_blocks=(1 2 3 4 5 6 7 8 9 10 11 12)
 blocks=("$@"); [ ${#blocks[@]} -gt 0 ] || blocks=("${all_blocks[@]}")
 for block in "${blocks[@]}"; do  # all checked before any runs
   known=0; for b in "${all_blocks[@]}"; do [ "$block" = "$b" ] && known=1; done
@@ -98,6 +100,8 @@ lane() {  # every block in order, one run at a time
               --total-timesteps "$total" "${common[@]}" -- --no-bf16 --save-model
             keep_round "$total"
           done ;;
+      12) "$sweep" "${cartpole[@]}" --methods bae --seeds 1 --label diag "${frozen[@]}" -- --save-model
+          "$sweep" "${cheetah[@]}" --methods bae --seeds 1 --label diag "${frozen[@]}" -- --save-model ;;
     esac
   done
 }

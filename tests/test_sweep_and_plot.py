@@ -485,7 +485,7 @@ def test_paper_budget_blocks_run_in_order_on_the_frozen_code_and_unknown_blocks_
             .stdout.strip()
             .splitlines()
         )
-        == 150
+        == 152
     )
     (frozen / "ppo_procgen_bae.py").write_text(METHODS_LINE)
     block_11 = subprocess.run(
@@ -499,8 +499,18 @@ def test_paper_budget_blocks_run_in_order_on_the_frozen_code_and_unknown_blocks_
         assert f"{frozen}/ppo_procgen_bae.py" in line and f"--total-timesteps {500000 * (1 + i // 10)} " in line
         assert line.rstrip().endswith("--bf16 --no-bf16 --save-model") and "--num-threads 1 " in line
     empty = tmp_path / "empty"
-    refused = subprocess.run(["bash", script, str(empty), "1", "12"], capture_output=True, text=True)
-    assert refused.returncode == 2 and "unknown block '12'" in refused.stderr and not empty.exists()
+    block_12 = subprocess.run(
+        ["bash", script, "--dry-run", "--no-check", "--code", str(frozen), str(tmp_path), "12"],
+        capture_output=True,
+        text=True,
+    ).stdout.splitlines()
+    assert [line.split("--run-name ")[1].split()[0] for line in block_12] == [
+        f"{cartpole}__bae-diag__1",
+        f"{cheetah}__bae-diag__1",
+    ]
+    assert all(line.rstrip().endswith("--save-model") and "--method bae " in line for line in block_12)
+    refused = subprocess.run(["bash", script, str(empty), "1", "13"], capture_output=True, text=True)
+    assert refused.returncode == 2 and "unknown block '13'" in refused.stderr and not empty.exists()
 
 
 def test_paper_budget_lanes_run_every_run_once_two_at_a_time_without_waiting_at_a_block_end(tmp_path):
