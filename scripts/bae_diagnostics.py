@@ -1,11 +1,14 @@
 """How far BAE moved the advantages from GAE's over whole runs: the charts/bae_* diagnostics of BAE runs.
 
-    python scripts/bae_diagnostics.py RUN [RUN ...] [--csv OUT.csv]
+    python scripts/bae_diagnostics.py RUN [RUN ...] [--csv OUT.csv] [--figure OUT.png]
 
 For each run folder (one logged by --method bae) it prints the mean over all updates of the value gap
 (mean |V(f(s)) - V(s)|), the relative L2 distance of BAE's raw advantages from GAE's on the clean values,
 their correlation and the share of steps whose sign differs, the distance over the first and the last 10%
-of updates, and the value error sqrt(2 x value loss) for scale. A folder without the diagnostics is refused.
+of updates, the value error sqrt(2 x value loss) for scale, and the final return (the mean of the last 10%
+of its episodes, as plot.py's). A GAE run (<env>__gae__<seed>) is at distance 0 by definition; any other
+folder without the diagnostics is refused. --figure draws the dose-response: each run's final return
+against its advantage distance, one panel per environment, coloured by method as plot.py colours them.
 """
 
 import argparse
@@ -16,13 +19,15 @@ import sys
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import plot  # noqa: E402
 from tensorboard_logs import read_scalars  # noqa: E402
 
 TAGS = ("value_gap", "advantage_distance", "advantage_correlation", "advantage_sign_flips")
+FINAL_FRACTION = 0.1  # plot.py's default --final-fraction
 
 
 def run_summary(scalars):
-    """{column: value} of one run's scalars ({tag: [(step, value), ...]})."""
+    """{column: value} of one BAE run's scalars ({tag: [(step, value), ...]})."""
     series = {name: np.array([v for _, v in scalars[f"charts/bae_{name}"]]) for name in TAGS}
     tenth = max(1, len(series["advantage_distance"]) // 10)
     value_loss = np.array([v for _, v in scalars["losses/value_loss"]])
@@ -35,33 +40,67 @@ def run_summary(scalars):
     }
 
 
+def final_return(scalars):
+    """The mean of the last FINAL_FRACTION of a run's episodes (plot.seed_scores' final); nan without any."""
+    returns = np.array([v for _, v in scalars.get("charts/episodic_return", [])])
+    return float(returns[-max(1, int(round(len(returns) * FINAL_FRACTION))) :].mean()) if len(returns) else np.nan
+
+
+def dose_figure(rows, path):
+    """Final return against advantage distance, a panel per environment, a colour per method."""
+    envs = sorted({r["env"] for r in rows})
+    methods = plot.ordered({r["method"] for r in rows})
+    fig, axes = plot.plt.subplots(1, len(envs), figsize=(5 * len(envs), 4), squeeze=False)
+    for ax, env in zip(axes[0], envs):
+        for method in methods:
+            points = [
+                (r["advantage_distance"], r["final_return"]) for r in rows if (r["env"], r["method"]) == (env, method)
+            ]
+            if points:
+                x, y = zip(*points)
+                ax.scatter(x, y, color=plot.colour(method, methods), label=plot.method_label(method))
+        ax.set(title=env, xlabel="advantage distance from GAE (relative L2, whole-run mean)", ylabel="final return")
+        ax.legend(fontsize="small")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plot.plt.close(fig)
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("runs", nargs="+", help="run folders of --method bae runs")
+    p.add_argument("runs", nargs="+", help="run folders of --method bae runs (and gae runs, at distance 0)")
     p.add_argument("--csv", help="also write the table to this file")
+    p.add_argument("--figure", help="also draw final return against advantage distance to this PNG")
     args = p.parse_args(argv)
     rows = []
     for run in args.runs:
+        name = os.path.basename(os.path.normpath(run))
+        try:
+            env, method, _ = plot.parse_run_name(name) or ("runs", "bae", None)
+        except ValueError as e:
+            p.exit(2, f"bae_diagnostics.py: error: {e}\n")
         scalars = read_scalars(run)
-        missing = [f"charts/bae_{name}" for name in TAGS if f"charts/bae_{name}" not in scalars]
-        if missing:
+        missing = [f"charts/bae_{tag}" for tag in TAGS if f"charts/bae_{tag}" not in scalars]
+        if method == "gae" and missing:  # GAE's advantages are GAE's
+            summary = {"updates": len(scalars.get("losses/value_loss", [])), "advantage_distance": 0.0}
+        elif missing:
             p.exit(2, f"bae_diagnostics.py: error: {run} has no {', '.join(missing)} (not a BAE run, or older)\n")
-        rows.append({"run": os.path.basename(os.path.normpath(run)), **run_summary(scalars)})
-    print(
-        f"{'run':52s} {'updates':>7s} {'gap':>6s} {'dist':>6s} {'first':>6s} {'last':>6s} {'corr':>6s} "
-        f"{'flips':>6s} {'v err':>6s}"
-    )
-    for r in rows:
-        print(
-            f"{r['run']:52s} {r['updates']:7d} {r['value_gap']:6.3f} {r['advantage_distance']:6.3f} "
-            f"{r['distance_first_10pct']:6.3f} {r['distance_last_10pct']:6.3f} {r['advantage_correlation']:6.3f} "
-            f"{r['advantage_sign_flips']:6.3f} {r['value_error']:6.3f}"
-        )
+        else:
+            summary = run_summary(scalars)
+        rows.append({"run": name, "env": env, "method": method, **summary, "final_return": final_return(scalars)})
+    columns = ("value_gap", "advantage_distance", "distance_first_10pct", "distance_last_10pct")
+    columns += ("advantage_correlation", "advantage_sign_flips", "value_error", "final_return")
+    header = ("gap", "dist", "first", "last", "corr", "flips", "v err", "return")
+    print(f"{'run':52s} {'updates':>7s} " + " ".join(f"{h:>8s}" for h in header))
+    for r in rows:  # a GAE run has only its distance, 0
+        print(f"{r['run']:52s} {r['updates']:7d} " + " ".join(f"{r[c]:8.3f}" if c in r else " " * 8 for c in columns))
     if args.csv:
         with open(args.csv, "w", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+            writer = csv.DictWriter(f, fieldnames=["run", "env", "method", "updates", *columns])
             writer.writeheader()
             writer.writerows(rows)
+    if args.figure:
+        dose_figure(rows, args.figure)
 
 
 if __name__ == "__main__":
