@@ -9,6 +9,7 @@ tests/test_sweep_and_plot.py compares the two.
 
 import ast
 import os
+import re
 import struct
 
 from tensorboard.compat.proto import event_pb2
@@ -31,14 +32,24 @@ def event_records(path):
         offset = start + length + 4
 
 
+def event_file_order(name):
+    """Sort key of events.out.tfevents.<unix time>.<host>.<pid>.<counter>: TensorBoard sorts the names as text,
+    which puts a second writer of the same second and process first once its counter has one more digit
+    (".11" before ".9"); here the time and the counter count as numbers."""
+    match = re.fullmatch(r"events\.out\.tfevents\.(\d+)\.(.+)\.(\d+)", name)
+    return (int(match[1]), match[2], int(match[3]), name) if match else (float("inf"), name, 0, name)
+
+
 def read_scalars(run_path, wall_time=False, tags=None):
-    """{tag: [(step, value), ...]} from the event files under run_path, in the order TensorBoard loads
-    them; (step, value, wall_time) with wall_time; only the given tags when tags is not None.
+    """{tag: [(step, value), ...]} from the event files under run_path, as TensorBoard loads them; (step,
+    value, wall_time) with wall_time; only the given tags when tags is not None.
 
     A resumed run's events logged after its checkpoint are dropped: the scripts open their writer with
     purge_step, which writes a SessionLog START event at that step, and, as TensorBoard does for event
-    files of version 2, every event seen before it with a step at or past that step is dropped."""
-    names = sorted(n for n in os.listdir(run_path) if "tfevents" in n and os.path.isfile(os.path.join(run_path, n)))
+    files of version 2, every event seen before it with a step at or past that step is dropped. The files are
+    read in the order their writers opened them (event_file_order)."""
+    names = [n for n in os.listdir(run_path) if "tfevents" in n and os.path.isfile(os.path.join(run_path, n))]
+    names.sort(key=event_file_order)
     scalars = {}
     parse, start_status = event_pb2.Event.FromString, event_pb2.SessionLog.START
     for name in names:

@@ -12,6 +12,7 @@ import pytest
 from torch.utils.tensorboard import SummaryWriter
 
 from conftest import ROOT, same_table
+from tensorboard_logs import read_scalars
 
 SWEEP = os.path.join(ROOT, "scripts", "sweep.sh")
 METHODS_LINE = 'METHODS = ("gae", "bae", "rad", "drac")\n'  # what sweep.sh reads from a --code checkout's script
@@ -701,3 +702,22 @@ def test_a_sweep_with_a_larger_total_continues_its_finished_runs_and_skips_them_
     markers[0].write_text("")  # a marker written before totals were kept: finished at any total
     sweep("smoke", "--jobs", "2", "--run-dir", str(run_dir), "--total-timesteps", "512", env=env)
     assert (tmp_path / "calls").read_text().splitlines().count("--total-timesteps 512") == 3
+
+
+def test_event_files_of_one_second_are_read_in_the_order_their_writers_opened_them(tmp_path):
+    """A run resumed within the second it started in (the tests' short runs) writes a second event file whose
+    name differs only by the writer counter: ".11" must be read after ".9", where a text sort puts it first."""
+    first = SummaryWriter(str(tmp_path / "a"))
+    for step in (1, 2):
+        first.add_scalar("x", step, step)
+    first.close()
+    resumed = SummaryWriter(str(tmp_path / "b"), purge_step=3)  # as a resumed run opens it
+    for step in (3, 4):
+        resumed.add_scalar("x", step * 10, step)
+    resumed.close()
+    run = tmp_path / "run"
+    run.mkdir()
+    for folder, counter in (("a", 9), ("b", 11)):
+        (name,) = os.listdir(tmp_path / folder)
+        os.rename(tmp_path / folder / name, run / f"events.out.tfevents.1797486159.vm.32709.{counter}")
+    assert read_scalars(str(run))["x"] == [(1, 1.0), (2, 2.0), (3, 30.0), (4, 40.0)]
