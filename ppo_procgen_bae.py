@@ -1029,16 +1029,9 @@ class RunOutputs:
             import wandb
 
             run_id = hashlib.sha1(os.path.abspath(path).encode()).hexdigest()[:16]  # the same on --resume
-            self.tracking = wandb.init(
-                project=args.wandb_project_name,
-                entity=args.wandb_entity,
-                name=args.run_name,
-                id=run_id,
-                resume="allow",
-                config=vars(args),
-                sync_tensorboard=True,
-                save_code=True,
-            )
+            where = {"project": args.wandb_project_name, "entity": args.wandb_entity, "name": args.run_name}
+            how = {"resume": "allow", "config": vars(args), "sync_tensorboard": True, "save_code": True}
+            self.tracking = wandb.init(**where, id=run_id, **how)
         # On resume the writer drops what the stopped run logged after its checkpoint.
         self.writer = SummaryWriter(path, purge_step=checkpoint["global_step"] + 1 if checkpoint else None)
         if checkpoint is None:
@@ -1050,12 +1043,8 @@ class RunOutputs:
         if self.stop_signal:
             raise SystemExit(128 + signum)
         self.stop_signal.append(signum)
-        name = signal.Signals(signum).name
-        print(
-            f"{name}: finishing this update, then checkpoint and exit (send it again to exit now)",
-            file=sys.stderr,
-            flush=True,
-        )
+        message = f"{signal.Signals(signum).name}: finishing this update, then checkpoint and exit"
+        print(f"{message} (send it again to exit now)", file=sys.stderr, flush=True)
 
     def end_update(self, iteration, global_step, scalars, recent_returns, video, state):
         """The end of every update: its scalars and progress line; a video (--capture-video) of video()'s
@@ -1065,11 +1054,8 @@ class RunOutputs:
         for tag, value in scalars.items():
             self.writer.add_scalar(tag, value, global_step)
         recent = f"{np.mean(recent_returns):.{RETURN_DECIMALS}f}" if recent_returns else "n/a"
-        print(
-            f"update {iteration}/{args.num_iterations}  step {global_step}  SPS {scalars['charts/SPS']}  "
-            f"return (last {RETURN_WINDOW} episodes) {recent}",
-            flush=True,
-        )
+        progress = f"update {iteration}/{args.num_iterations}  step {global_step}  SPS {scalars['charts/SPS']}"
+        print(f"{progress}  return (last {RETURN_WINDOW} episodes) {recent}", flush=True)
         last = iteration == args.num_iterations
         if args.capture_video and (iteration == 1 or last or iteration % args.video_every == 0):
             os.makedirs(os.path.join(self.path, "videos"), exist_ok=True)
@@ -1081,9 +1067,8 @@ class RunOutputs:
 
                 self.tracking.log({"videos/episode": wandb.Video(path, format="mp4"), "global_step": global_step})
         if self.stop_signal or last or (args.checkpoint_every and iteration % args.checkpoint_every == 0):
-            self.last_checkpoint = write_checkpoint(
-                os.path.join(self.path, "checkpoints"), iteration, state(), self.writer
-            )
+            folder = os.path.join(self.path, "checkpoints")
+            self.last_checkpoint = write_checkpoint(folder, iteration, state(), self.writer)
         if self.stop_signal:
             print(f"stopped after update {iteration}; continue with --resume auto (checkpoint {self.last_checkpoint})")
         return bool(self.stop_signal)
