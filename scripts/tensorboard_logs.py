@@ -9,7 +9,6 @@ tests/test_sweep_and_plot.py compares the two.
 
 import ast
 import os
-import re
 import struct
 
 from tensorboard.compat.proto import event_pb2
@@ -32,12 +31,18 @@ def event_records(path):
         offset = start + length + 4
 
 
-def event_file_order(name):
-    """Sort key of events.out.tfevents.<unix time>.<host>.<pid>.<counter>: TensorBoard sorts the names as text,
-    which puts a second writer of the same second and process first once its counter has one more digit
-    (".11" before ".9"); here the time and the counter count as numbers."""
-    match = re.fullmatch(r"events\.out\.tfevents\.(\d+)\.(.+)\.(\d+)", name)
-    return (int(match[1]), match[2], int(match[3]), name) if match else (float("inf"), name, 0, name)
+def opened_at(path):
+    """When an event file's writer opened it: the wall time of its first event (the file_version every writer
+    writes first); inf for a file without one."""
+    with open(path, "rb") as f:
+        header = f.read(HEADER.size)
+        if len(header) < HEADER.size:
+            return float("inf")
+        record = f.read(HEADER.unpack(header)[0])
+    try:
+        return event_pb2.Event.FromString(record).wall_time
+    except Exception:  # cut short
+        return float("inf")
 
 
 def read_scalars(run_path, wall_time=False, tags=None):
@@ -47,9 +52,10 @@ def read_scalars(run_path, wall_time=False, tags=None):
     A resumed run's events logged after its checkpoint are dropped: the scripts open their writer with
     purge_step, which writes a SessionLog START event at that step, and, as TensorBoard does for event
     files of version 2, every event seen before it with a step at or past that step is dropped. The files are
-    read in the order their writers opened them (event_file_order)."""
+    read in the order their writers opened them (opened_at): TensorBoard sorts their names as text, which puts
+    a second writer of the same second and process first once its counter has one more digit (".11", ".9")."""
     names = [n for n in os.listdir(run_path) if "tfevents" in n and os.path.isfile(os.path.join(run_path, n))]
-    names.sort(key=event_file_order)
+    names.sort(key=lambda name: (opened_at(os.path.join(run_path, name)), name))
     scalars = {}
     parse, start_status = event_pb2.Event.FromString, event_pb2.SessionLog.START
     for name in names:
