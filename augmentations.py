@@ -216,3 +216,46 @@ def make(name, kind, **params):
             f"(it takes: {', '.join(parameters(name)) or 'nothing'})"
         )
     return functools.partial(fn, **params)
+
+
+def _flag(param):
+    return "--aug-" + param.replace("_", "-")
+
+
+def parameter_flags(kind, method_defaults):
+    """The scripts' --aug-<parameter> flags, one per parameter of ``kind``'s augmentations: {parameter:
+    (an example default, its interval, help listing each augmentation's default and, from method_defaults
+    {method: {parameter: default}}, a method's own)}."""
+    by_param = {}  # {parameter: {augmentation: default}}
+    for name in names(kind):
+        for param, default in defaults(name).items():
+            by_param.setdefault(param, {})[name] = default
+    flags = {}
+    for param, by_aug in by_param.items():
+        text = ", ".join(f"{default} for {name}" for name, default in by_aug.items())
+        text += "".join(f"; {method}: {own[param]}" for method, own in method_defaults.items() if param in own)
+        flags[param] = (next(iter(by_aug.values())), PARAMETER_BOUNDS.get(param, "[0, inf)"), text)
+    return flags
+
+
+def resolve(name, kind, given, own_defaults):
+    """The parameters augmentation ``name`` runs with: given {parameter: value, None where its flag is unset} for
+    every parameter of ``kind``; an unset one takes own_defaults' value (the method's), else the augmentation's.
+    ValueError, in the flags' words, for a flag ``name`` does not take, an unordered range, or parameters it
+    cannot run with (tried on a small batch)."""
+    make(name, kind)
+    takes = defaults(name)
+    for param, value in given.items():
+        if value is not None and param not in takes:
+            taken = ", ".join(map(_flag, takes)) or "nothing"
+            raise ValueError(f"{_flag(param)} does not apply to --aug {name} (it takes: {taken})")
+    params = {p: own_defaults.get(p, default) if given.get(p) is None else given[p] for p, default in takes.items()}
+    for low, high in ORDERED_PARAMETERS:
+        if low in params and params[low] > params[high]:
+            raise ValueError(f"{_flag(low)} {params[low]} is above {_flag(high)} {params[high]}")
+    probe = torch.zeros((2, 64, 64, 3), dtype=torch.uint8) if kind == "image" else torch.ones((2, 3))
+    try:
+        make(name, kind, **params)(probe, torch.Generator().manual_seed(0))
+    except (ValueError, RuntimeError) as e:
+        raise ValueError(f"--aug {name} cannot run with {params}: {e}".splitlines()[0]) from None
+    return params

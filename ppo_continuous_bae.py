@@ -480,17 +480,9 @@ def flag_parser(flags):
 
 
 def augmentation_flags(kind, method_defaults):
-    """(flag, type, default, help) of --aug-<parameter> for every parameter of this kind's augmentations, with
-    augmentations.py's defaults (method_defaults: a method's own); unset until parse_args fills in --aug's."""
-    defaults = {}  # {parameter: {augmentation: default}}
-    for name in augmentations.names(kind):
-        for param, default in augmentations.defaults(name).items():
-            defaults.setdefault(param, {})[name] = default
+    """(flag, type, default, help) of each --aug-<parameter>, unset until resolve_augmentation fills in --aug's."""
     flags = []
-    for param, by_aug in defaults.items():
-        example, bounds = next(iter(by_aug.values())), augmentations.PARAMETER_BOUNDS.get(param, "[0, inf)")
-        text = ", ".join(f"{default} for {name}" for name, default in by_aug.items())
-        text += "".join(f"; {method}: {own[param]}" for method, own in method_defaults.items() if param in own)
+    for param, (example, bounds, text) in augmentations.parameter_flags(kind, method_defaults).items():
         kind_of = SWITCH if isinstance(example, bool) else Number(type(example), bounds)
         flags.append((f"--aug-{param.replace('_', '-')}", kind_of, None, f"--aug's {param} (default: {text})"))
     return flags
@@ -527,29 +519,15 @@ def derive_sizes(p, args):
 
 
 def resolve_augmentation(p, args, kind, method_defaults):
-    """Check --aug and its parameter flags and fill in the defaults of the parameters it takes (the others stay
-    unset); one error line for a flag it does not take, an unordered range or parameters it cannot run with."""
+    """--aug's parameters from their flags and defaults, into args (the others stay unset); one error line for a
+    flag --aug does not take, an unordered range or parameters it cannot run with."""
+    given = {param: getattr(args, f"aug_{param}") for param in augmentations.parameter_flags(kind, {})}
     try:
-        augmentations.make(args.aug, kind)
+        params = augmentations.resolve(args.aug, kind, given, method_defaults.get(args.method, {}))
     except ValueError as e:
         p.error(str(e))
-    takes = augmentations.defaults(args.aug)
-    flag = lambda param: "--aug-" + param.replace("_", "-")  # noqa: E731
-    for param in {param for name in augmentations.names(kind) for param in augmentations.parameters(name)}:
-        if getattr(args, f"aug_{param}") is not None and param not in takes:
-            taken = ", ".join(map(flag, takes)) or "nothing"
-            p.error(f"{flag(param)} does not apply to --aug {args.aug} (it takes: {taken})")
-    for param, default in takes.items():
-        if getattr(args, f"aug_{param}") is None:
-            setattr(args, f"aug_{param}", method_defaults.get(args.method, {}).get(param, default))
-    for low, high in augmentations.ORDERED_PARAMETERS:
-        if low in takes and getattr(args, f"aug_{low}") > getattr(args, f"aug_{high}"):
-            p.error(f"{flag(low)} {getattr(args, f'aug_{low}')} is above {flag(high)} {getattr(args, f'aug_{high}')}")
-    probe = torch.zeros((2, 64, 64, 3), dtype=torch.uint8) if kind == "image" else torch.ones((2, 3))
-    try:
-        augmentations.make(args.aug, kind, **augmentation_params(args))(probe, torch.Generator().manual_seed(0))
-    except (ValueError, RuntimeError) as e:
-        p.error(f"--aug {args.aug} cannot run with {augmentation_params(args)}: {e}".splitlines()[0])
+    for param, value in params.items():
+        setattr(args, f"aug_{param}", value)
 
 
 def augmentation_params(args):

@@ -148,6 +148,39 @@ def test_make_binds_the_parameters_and_refuses_one_the_augmentation_does_not_tak
         augmentations.make("amplitude_scale", "vector", low=2.0, std=5.0)
 
 
+def test_parameter_flags_list_every_parameter_of_a_kind_with_each_augmentations_default():
+    flags = augmentations.parameter_flags("vector", {"bae": {"low": 0.8}})
+    assert set(flags) == {"low", "high", "per_sample", "std"}
+    assert flags["low"] == (0.6, "[0, inf)", "0.6 for amplitude_scale; bae: 0.8")
+    assert flags["std"] == (0.1, "[0, inf)", "0.1 for gaussian_noise")
+    assert augmentations.parameter_flags("image", {})["p"] == (0.3, "[0, 1]", "0.3 for grayscale, 0.5 for flip")
+
+
+def test_resolve_fills_in_the_given_then_the_methods_then_the_augmentations_defaults():
+    unset = dict.fromkeys(augmentations.parameter_flags("vector", {}))
+    params = augmentations.resolve("amplitude_scale", "vector", unset | {"high": 1.5}, {"low": 0.8})
+    assert params == {"low": 0.8, "high": 1.5, "per_sample": False}
+    assert augmentations.resolve("gaussian_noise", "vector", unset, {"low": 0.8}) == {"std": 0.1}
+
+
+@pytest.mark.parametrize(
+    "name, kind, given, message",
+    [
+        ("amplitude_scale", "vector", {"std": 0.5}, "--aug-std does not apply to --aug amplitude_scale"),
+        ("amplitude_scale", "vector", {"low": 2.0}, "--aug-low 2.0 is above --aug-high 1.2"),
+        ("cutout", "image", {"box_min": 9, "box_max": 8}, "--aug-box-min 9 is above --aug-box-max 8"),
+        ("random_conv", "image", {"kernel_size": 4}, "--aug random_conv cannot run with {'kernel_size': 4}"),
+        ("rotate", "image", {"p": 0.2}, "(it takes: nothing)"),
+        ("cutout", "vector", {}, "is for image observations"),
+    ],
+)
+def test_resolve_refuses_in_the_flags_words(name, kind, given, message):
+    unset = dict.fromkeys(augmentations.parameter_flags(kind, {}))
+    with pytest.raises(ValueError) as error:
+        augmentations.resolve(name, kind, unset | given, {})
+    assert message in str(error.value) and "\n" not in str(error.value)
+
+
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
 @pytest.mark.parametrize("name", augmentations.names("image"))
 def test_image_augmentations_run_on_cuda(name):
