@@ -983,16 +983,16 @@ def bae_stats_of(args, rewards, value_sets, dones, last_done):
 
 
 def update_scalars(lr, sps, stats, clipfracs, values, returns, bae_stats):
-    """One update's scalars under CleanRL's names: {tag: value}."""
-    scalars = {f"charts/bae_{name}": value.item() for name, value in bae_stats.items()}
+    """One update's scalars under CleanRL's names: {tag: value}; the device's scalars cross to the host at once."""
+    losses = ("value_loss", "policy_loss", "entropy", "old_approx_kl", "approx_kl", "drac_policy_reg", "drac_value_reg")
+    on_device = {f"charts/bae_{name}": value for name, value in bae_stats.items()}
+    on_device |= {f"losses/{name}": stats[name] for name in losses if name in stats}
+    on_device["losses/clipfrac"] = torch.stack(clipfracs).mean()
+    scalars = dict(zip(on_device, torch.stack([value.float() for value in on_device.values()]).tolist()))
     y_pred, y_true = values.reshape(-1).cpu().numpy(), returns.reshape(-1).cpu().numpy()
     var_y = np.var(y_true)
-    scalars["charts/learning_rate"] = lr
-    losses = ("value_loss", "policy_loss", "entropy", "old_approx_kl", "approx_kl", "drac_policy_reg", "drac_value_reg")
-    scalars |= {f"losses/{name}": stats[name].item() for name in losses if name in stats}
-    scalars["losses/clipfrac"] = torch.stack(clipfracs).mean().item()
     scalars["losses/explained_variance"] = np.nan if var_y == 0 else 1 - np.var(y_true - y_pred) / var_y
-    scalars["charts/SPS"] = sps
+    scalars["charts/learning_rate"], scalars["charts/SPS"] = lr, sps
     return scalars
 
 
