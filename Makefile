@@ -19,12 +19,15 @@ setup: $(VENV)/.installed
 train: setup
 	$(PY) ppo_continuous_bae.py --env-id dm_control/cartpole-three_poles-v0 --method bae --total-timesteps 200000
 
+# The tests run in parallel, one worker per CPU (pytest-xdist); PYTEST_WORKERS=0 runs them in one process.
+PYTEST_WORKERS ?= auto
+
 test: setup lint
-	$(PY) -m pytest -q tests
+	$(PY) -m pytest -q -n $(PYTEST_WORKERS) tests
 
 # The tests without the end-to-end runs (marked slow: training, the sweep tool, the committed tables).
 test-fast: setup lint
-	$(PY) -m pytest -q -m "not slow" tests
+	$(PY) -m pytest -q -n $(PYTEST_WORKERS) -m "not slow" tests
 
 lint: setup
 	$(VENV)/bin/ruff check .
