@@ -1,6 +1,6 @@
 """The paper's figures and a results table from the TensorBoard logs of a sweep.
 
-    python scripts/plot.py RUNS_DIR --out DIR [--envs ENV ...] [--final-fraction 0.1] [--reps 2000]
+    python scripts/plot.py RUNS_DIR --out DIR [--envs ENV ...] [--until STEP] [--final-fraction 0.1] [--reps 2000]
 
 Run folders are named <env>__<method>__<seed> (scripts/sweep.sh; a variant's method is <method>-<label>,
 e.g. bae-authors) or <env>__<exp-name>__<method>__<seed>__<time> (the training scripts' default).
@@ -20,12 +20,14 @@ train return: a summary row per environment and method, each seed's final and
 whole-run mean return, mean losses and SPS, and, for both returns and both
 mean losses, the IQM, its difference from GAE's and the two P with 95% CIs, per
 environment and min-max normalised across environments (--envs: only those,
-e.g. to aggregate the tasks that have more seeds).
+e.g. to aggregate the tasks that have more seeds). --until STEP reads only what the runs logged up to that
+step: the numbers of a round of runs (a budget) after the runs went on past it.
 Both tables read one pipeline, method_statistics.
 """
 
 import argparse
 import csv
+import functools
 import os
 import sys
 import warnings
@@ -94,12 +96,14 @@ def colour(method, methods):
     return COLOURS.get(method) or VARIANT_COLOURS[variants.index(method) % len(VARIANT_COLOURS)]
 
 
-def read_run(path):
-    """{tag: (steps, values)} of the tags plot.py uses, and "run_sps", of one run folder."""
+def read_run(path, until=None):
+    """{tag: (steps, values)} of the tags plot.py uses, and "run_sps", of one run folder; only the events at or
+    before step `until` where given."""
     series = {
-        tag: np.array(events, dtype=float)  # columns: step, value, wall time
-        for tag, events in read_scalars(path, wall_time=True, tags=TAGS).items()
+        tag: np.array([e for e in events if until is None or e[0] <= until], dtype=float).reshape(-1, 3)
+        for tag, events in read_scalars(path, wall_time=True, tags=TAGS).items()  # columns: step, value, wall time
     }
+    series = {tag: s for tag, s in series.items() if len(s)}
     out = {tag: (s[:, 0], s[:, 1]) for tag, s in series.items()}
     if SPS_TAG in series:
         out["run_sps"] = run_sps(*series[SPS_TAG].T)
@@ -116,12 +120,12 @@ def run_folders(runs_dir):
     return {name: key for name, key in keys.items() if key and os.path.isdir(os.path.join(runs_dir, name))}
 
 
-def load_runs(runs_dir, workers=None, envs=None):
-    """{env: {method: {seed: read_run(...)}}} of the environments in envs (default: all), the runs read by
-    `workers` processes (default: one per CPU)."""
+def load_runs(runs_dir, workers=None, envs=None, until=None):
+    """{env: {method: {seed: read_run(...)}}} of the environments in envs (default: all), up to step `until`,
+    the runs read by `workers` processes (default: one per CPU)."""
     keys = {name: key for name, key in run_folders(runs_dir).items() if envs is None or key[0] in envs}
     with ProcessPoolExecutor(workers) as pool:
-        logs = pool.map(read_run, [os.path.join(runs_dir, name) for name in keys])
+        logs = pool.map(functools.partial(read_run, until=until), [os.path.join(runs_dir, name) for name in keys])
     runs = defaultdict(lambda: defaultdict(dict))
     for (env, method, seed), data in zip(keys.values(), logs):
         runs[env][method][seed] = data
@@ -531,6 +535,12 @@ def main():
     p.add_argument(
         "--envs", nargs="+", metavar="ENV", help="only these environments, named as in the run folders (default: all)"
     )
+    p.add_argument(
+        "--until",
+        type=int,
+        metavar="STEP",
+        help="only what the runs logged up to this step (a round of runs that went on)",
+    )
     p.add_argument("--bins", type=int, default=50, help="step bins per curve")
     p.add_argument("--final-fraction", type=float, default=0.1, help="share of last episodes in the final return")
     p.add_argument("--reps", type=int, default=2000, help="bootstrap resamples for the confidence intervals")
@@ -540,6 +550,8 @@ def main():
     args = p.parse_args()
     if args.workers is not None and args.workers < 1:
         p.exit(2, f"plot.py: error: --workers must be at least 1, got {args.workers}\n")
+    if args.until is not None and args.until < 1:
+        p.exit(2, f"plot.py: error: --until must be a step of at least 1, got {args.until}\n")
     if not os.path.isdir(args.runs_dir):
         p.exit(2, f"plot.py: error: {args.runs_dir} is not a folder\n")
     available = {env for env, _, _ in run_folders(args.runs_dir).values()}
@@ -549,7 +561,7 @@ def main():
     if missing:
         has = ", ".join(sorted(available))
         p.exit(2, f"plot.py: error: no runs of {', '.join(missing)} in {args.runs_dir} (it has {has})\n")
-    runs = load_runs(args.runs_dir, args.workers, args.envs)
+    runs = load_runs(args.runs_dir, args.workers, args.envs, args.until)
     os.makedirs(args.out, exist_ok=True)
 
     panels = [

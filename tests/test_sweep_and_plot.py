@@ -352,6 +352,44 @@ def test_an_environments_intervals_do_not_depend_on_the_other_environments_and_e
     assert any(r["env"] == "all (min-max normalised)" for r in rows["both"]["comparison.csv"])
 
 
+def test_until_gives_a_rounds_numbers_after_its_runs_went_on(tmp_path):
+    """Runs continued past a round's budget (a resumed writer adding later steps), read --until the round's last
+    step, give the tables of the round itself."""
+    write_synthetic_runs(tmp_path / "round")
+    shutil.copytree(tmp_path / "round", tmp_path / "continued")
+    for run in (tmp_path / "continued").glob("env*"):
+        writer = SummaryWriter(str(run), filename_suffix=".continued")
+        for step in range(2100, 4001, 100):
+            writer.add_scalar("charts/episodic_return", 1000.0 + step, step)
+            writer.add_scalar("charts/test_episodic_return", 500.0, step)
+            writer.add_scalar("losses/value_loss", 9.0, step)
+            writer.add_scalar("charts/SPS", 1.0, step, walltime=1.9e9 + step)
+        writer.close()
+    round_out = run_plot(tmp_path / "round", tmp_path / "round_out", 200)
+    until_out = run_plot(tmp_path / "continued", tmp_path / "until_out", 200, "--until", "2000")
+    later_out = run_plot(tmp_path / "continued", tmp_path / "later_out", 200)
+    for table in ("results.csv", "comparison.csv", "seeds.csv"):
+        round_rows, until_rows = (list(csv.DictReader(open(out / table))) for out in (round_out, until_out))
+        assert same_table(round_rows, until_rows), table
+        assert not same_table(round_rows, list(csv.DictReader(open(later_out / table)))), table
+    refused = subprocess.run(
+        [
+            sys.executable,
+            os.path.join(ROOT, "scripts", "plot.py"),
+            str(tmp_path / "round"),
+            "--out",
+            "x",
+            "--until",
+            "0",
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert refused.returncode == 2 and refused.stderr.strip().splitlines() == [
+        "plot.py: error: --until must be a step of at least 1, got 0"
+    ]
+
+
 def test_plot_refuses_an_environment_the_folder_does_not_have(tmp_path):
     write_synthetic_runs(tmp_path / "runs")
     command = [sys.executable, os.path.join(ROOT, "scripts", "plot.py"), str(tmp_path / "runs")]
