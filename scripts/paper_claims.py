@@ -1,9 +1,10 @@
-"""The paper's claims on its continuous tasks, each checked against a sweep's runs.
+"""The paper's claims on its continuous tasks and on Procgen, each checked against a sweep's runs.
 
     python scripts/paper_claims.py RESULTS_DIR [--margin 10] [--min-seeds 4] [--reps 2000]
 
-Reads RESULTS_DIR/seeds.csv (written by scripts/plot.py: each seed's final and whole-run mean train return and
-mean value and policy loss) and writes RESULTS_DIR/claims.md and claims.csv: one row per claim, task and score,
+Reads RESULTS_DIR/seeds.csv (written by scripts/plot.py: each seed's final and whole-run mean train return, the
+same of its test return where logged (Procgen's test levels), and its mean value and policy loss) and writes
+RESULTS_DIR/claims.md and claims.csv: one row per claim, task (of those the runs have) and score,
 with P(X > Y) and IQM(X) - IQM(Y) as a share of |IQM(Y)|, each with its 95% stratified-bootstrap CI (plot.py's
 estimators), and a verdict:
 
@@ -35,13 +36,16 @@ from plot import bootstrap, iqm, method_label, probability_of_improvement, write
 
 CHEETAH, MINITAUR = "HalfCheetahBulletEnv-v0", "MinitaurBulletEnv-v0"
 QUADRUPED, CARTPOLE = "dm_control-quadruped-run-v0", "dm_control-cartpole-three_poles-v0"
+STARPILOT, MINER = "starpilot", "miner"
 RETURNS = {"final return": "final", "whole-run mean return": "whole_run_mean"}
+TEST_RETURNS = {"final test return": "test_final", "whole-run mean test return": "test_whole_run_mean"}
 LOSSES = {"value loss": "value_loss_mean", "policy loss": "policy_loss_mean"}
 VERDICTS = ("reproduced", "not reproduced", "undecided", "too few seeds", "not run")
 
-# (the paper's claim, relation, X, Y, tasks, scores), from its sections on DeepMind Control and PyBullet and its
-# abstract ("our method reduces the policy and the value loss better than GAE"). bae-authors is BAE in the
-# authors' released configuration (scripts/paper_budget.sh).
+# (the paper's claim, relation, X, Y, tasks, scores), from its sections on DeepMind Control, PyBullet and Procgen
+# and its abstract ("our method reduces the policy and the value loss better than GAE"; on Procgen "better sample
+# efficiency and zero-shot generalization", train and test levels). bae-authors is BAE in the authors' released
+# configuration (scripts/paper_budget.sh).
 CLAIMS = [("BAE is best", "beats", "bae", y, [QUADRUPED, CARTPOLE, CHEETAH], RETURNS) for y in ("gae", "rad", "drac")]
 CLAIMS += [
     ("BAE is best (authors' configuration)", "beats", "bae-authors", "gae", [QUADRUPED, CARTPOLE, CHEETAH], RETURNS),
@@ -50,6 +54,8 @@ CLAIMS += [
     ("DrAC fails to improve GAE", "does not beat", "drac", "gae", [CARTPOLE], RETURNS),
     ("BAE keeps GAE's performance", "matches", "bae", "gae", [MINITAUR], RETURNS),
     ("BAE's losses are lower", "below", "bae", "gae", [QUADRUPED, CARTPOLE, CHEETAH, MINITAUR], LOSSES),
+    ("BAE beats GAE on Procgen", "beats", "bae", "gae", [STARPILOT, MINER], RETURNS | TEST_RETURNS),
+    ("BAE's losses are lower on Procgen", "below", "bae", "gae", [STARPILOT, MINER], LOSSES),
 ]
 
 
@@ -74,20 +80,23 @@ def verdict(relation, p_low, p_high, d_low, d_high, margin):
 
 
 def read_seeds(path):
-    """{(env, method): {column: [value of each seed]}} of a seeds.csv."""
+    """{(env, method): {column: [value of each seed that has one]}} of a seeds.csv (test returns: the seeds that
+    logged test episodes)."""
     table = {}
     with open(path) as f:
         for row in csv.DictReader(f):
             columns = table.setdefault((row["env"], row["method"]), {})
-            for column in [*RETURNS.values(), *LOSSES.values()]:
-                columns.setdefault(column, []).append(float(row[column]))
+            for column in [*RETURNS.values(), *TEST_RETURNS.values(), *LOSSES.values()]:
+                value = float(row.get(column) or "nan")
+                if not np.isnan(value):
+                    columns.setdefault(column, []).append(value)
     return table
 
 
 def claim_rows(seeds, margin, min_seeds, reps):
-    rows = []
+    rows, present = [], {env for env, _ in seeds}
     for claim, relation, x, y, tasks, scores in CLAIMS:
-        for task in tasks:
+        for task in (task for task in tasks if task in present):
             for score, column in scores.items():
                 row = {"claim": claim, "x": x, "relation": relation, "y": y, "task": task, "score": score}
                 xs, ys = (np.array(seeds.get((task, m), {}).get(column, []))[:, None] for m in (x, y))

@@ -288,12 +288,14 @@ def normalised_aggregate(tasks):
 
 
 def seed_rows(runs, fraction):
-    """One row per environment, method and seed with train episodes: final and whole-run mean return, the
-    mean of its logged value and policy losses, its SPS."""
+    """One row per environment, method and seed with train episodes: final and whole-run mean return, the same
+    of its test episodes (nan where none were logged), the mean of its logged value and policy losses, its SPS."""
     rows = []
     for env in sorted(runs):
+        test = seed_scores(runs[env], METRICS["test_return"][0], fraction)
         for method, scores in seed_scores(runs[env], METRICS["train_return"][0], fraction).items():
             for seed, (final, whole) in scores.items():
+                test_final, test_whole = test.get(method, {}).get(seed, (float("nan"), float("nan")))
                 logs = runs[env][method][seed]
                 losses = {
                     f"{key}_mean": float(logs[METRICS[key][0]][1].mean()) if METRICS[key][0] in logs else float("nan")
@@ -306,6 +308,8 @@ def seed_rows(runs, fraction):
                         "seed": seed,
                         "final": final,
                         "whole_run_mean": whole,
+                        "test_final": test_final,
+                        "test_whole_run_mean": test_whole,
                         **losses,
                         "sps": logs.get("run_sps", float("nan")),
                     }

@@ -10,7 +10,8 @@ import pytest
 from conftest import ROOT, same_table
 
 CLAIMS = os.path.join(ROOT, "scripts", "paper_claims.py")
-COLUMNS = ["env", "method", "seed", "final", "whole_run_mean", "value_loss_mean", "policy_loss_mean", "sps"]
+COLUMNS = ["env", "method", "seed", "final", "whole_run_mean", "test_final", "test_whole_run_mean"]
+COLUMNS += ["value_loss_mean", "policy_loss_mean", "sps"]
 
 
 @pytest.mark.parametrize(
@@ -42,8 +43,9 @@ def test_verdict_rules(relation, p, difference, expected):
     assert verdict(relation, *p, *difference, margin=10.0) == expected
 
 
-def write_seeds(path, scores):
-    """A seeds.csv with {(env, method): [final of each seed]}; whole-run mean = final / 2, losses = final / 1000."""
+def write_seeds(path, scores, tests=None):
+    """A seeds.csv with {(env, method): [final of each seed]}; whole-run mean = final / 2, losses = final / 1000;
+    the test returns from tests {(env, method): [test final of each seed]} (whole-run: half), else nan."""
     with open(path, "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=COLUMNS)
         writer.writeheader()
@@ -56,6 +58,8 @@ def write_seeds(path, scores):
                         "seed": seed,
                         "final": final,
                         "whole_run_mean": final / 2,
+                        "test_final": (tests or {}).get((env, method), [float("nan")] * seed)[seed - 1],
+                        "test_whole_run_mean": (tests or {}).get((env, method), [float("nan")] * seed)[seed - 1] / 2,
                         "value_loss_mean": final / 1000,
                         "policy_loss_mean": -final / 1000,
                         "sps": 100.0,
@@ -75,7 +79,11 @@ def test_claims_table_on_known_seeds(tmp_path):
             (cheetah, "gae"): [1000.0, 2000.0, 3000.0, 4000.0],
             (cheetah, "bae"): [1100.0, 2100.0, 3100.0, 4100.0],  # +100 on a wide spread: undecided
             (cheetah, "drac"): [3000.0],  # one seed only
+            ("MinitaurBulletEnv-v0", "gae"): [10.0, 11.0, 12.0, 13.0],  # and no BAE there
+            ("starpilot", "gae"): [8.0, 8.5, 9.0, 9.5],
+            ("starpilot", "bae"): [8.1, 8.6, 9.1, 9.6],  # +0.1 on train: undecided
         },
+        tests={("starpilot", "gae"): [7.0, 7.5, 8.0, 8.5], ("starpilot", "bae"): [9.0, 9.5, 10.0, 10.5]},
     )
 
     def claims(*flags):
@@ -107,6 +115,16 @@ def test_claims_table_on_known_seeds(tmp_path):
     assert rows["BAE keeps GAE's performance", "bae", "gae", "MinitaurBulletEnv-v0", "final return"]["verdict"] == (
         "not run"
     )
+    # Procgen: train and test returns and the losses; nothing of a task the runs do not have (Quadruped, miner).
+    procgen = {key[4]: r["verdict"] for key, r in rows.items() if key[0] == "BAE beats GAE on Procgen"}
+    assert procgen == {
+        "final return": "undecided",
+        "whole-run mean return": "undecided",
+        "final test return": "reproduced",  # every BAE seed above every GAE seed
+        "whole-run mean test return": "reproduced",
+    }
+    assert rows["BAE's losses are lower on Procgen", "bae", "gae", "starpilot", "value loss"]["verdict"] != "not run"
+    assert not [key for key in rows if key[3] in ("dm_control-quadruped-run-v0", "miner")]
     table = (tmp_path / "claims.md").read_text()
     assert "margin 10%, a verdict from 4 seeds each" in table
     row = f"| BAE is best | BAE-PPO | beats | GAE-PPO | {cartpole} | final return | 4 / 4 | 1.00 [1.00, 1.00] |"
