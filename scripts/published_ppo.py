@@ -185,7 +185,7 @@ def main(argv=None):
     print(f"{header} {'published':>14s}  in")
     for r in rows:
         theirs = f"{r['published_mean']:.2f} +- {r['published_std']:.2f}"
-        inside = ("std" if r["within_std"] else "") + (" runs" if r["within_runs"] else "") or "no"
+        inside = " ".join(name for name in ("std", "runs") if r[f"within_{name}"]) or "no"
         print(
             f"{r['env']:10s} {r['method']:10s} {r['split']:5s} {r['step']:9d} {r['seeds']:5d} {r['updates']:3d} "
             f"{r['ours_mean']:7.2f} {theirs:>14s}  {inside}"

@@ -66,12 +66,9 @@ def test_the_table_compares_the_mean_over_seeds_with_the_published_spread_and_ra
     write_run(tmp_path / "starpilot__gae__2", 5.0, 2.0)
     write_published(tmp_path / "published.csv")
     out = tmp_path / "table.csv"
-    result = subprocess.run(
-        [sys.executable, SCRIPT, str(tmp_path / "starpilot__gae__1"), str(tmp_path / "starpilot__gae__2"),
-         "--published", str(tmp_path / "published.csv"), "--csv", str(out), "--figure", str(tmp_path / "f.png")],
-        capture_output=True, text=True,
-    )  # fmt: skip
-    assert result.returncode == 0, result.stderr
+    runs = [str(tmp_path / "starpilot__gae__1"), str(tmp_path / "starpilot__gae__2")]
+    published_ppo.main([*runs, "--published", str(tmp_path / "published.csv"), "--csv", str(out), "--figure",
+                        str(tmp_path / "f.png")])  # fmt: skip
     rows = {(r["split"], int(r["step"])): r for r in csv.DictReader(open(out))}
     assert set(rows) == {("train", 10000), ("train", 20000), ("test", 20000)}  # nothing past the runs' end
     assert rows["train", 10000]["per_seed"] == "3.00 5.00" and float(rows["train", 10000]["ours_mean"]) == 4.0
@@ -91,16 +88,31 @@ def test_the_table_compares_the_mean_over_seeds_with_the_published_spread_and_ra
         ("starpilot__ppg__1", "unknown method 'ppg'"),
     ],
 )
-def test_bad_input_gets_one_error_line(tmp_path, name, message):
+def test_bad_input_gets_one_error_line(tmp_path, capsys, name, message):
     (tmp_path / name).mkdir()
     write_published(tmp_path / "published.csv")
-    result = subprocess.run(
-        [sys.executable, SCRIPT, str(tmp_path / name), "--published", str(tmp_path / "published.csv")],
-        capture_output=True,
-        text=True,
-    )
-    assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1, result.stderr
-    assert message in result.stderr
+    with pytest.raises(SystemExit) as exit_status:
+        published_ppo.main([str(tmp_path / name), "--published", str(tmp_path / "published.csv")])
+    stderr = capsys.readouterr().err
+    assert exit_status.value.code == 2 and len(stderr.strip().splitlines()) == 1, stderr
+    assert message in stderr
+
+
+def test_the_command_line_prints_the_table(tmp_path):
+    write_run(tmp_path / "starpilot__bae__3", 4.0, 2.0)
+    write_published(tmp_path / "published.csv")
+    command = [
+        sys.executable,
+        SCRIPT,
+        str(tmp_path / "starpilot__bae__3"),
+        "--published",
+        str(tmp_path / "published.csv"),
+    ]
+    result = subprocess.run(command, capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    lines = [line.split() for line in result.stdout.splitlines()]
+    assert ["starpilot", "bae", "train", "10000", "1", "7", "4.00", "4.50", "+-", "0.60", "std", "runs"] in lines
+    assert ["starpilot", "bae", "test", "20000", "1", "4", "2.00", "1.00", "+-", "0.50", "runs"] in lines
 
 
 def test_the_committed_published_table_holds_starpilot_train_and_test():

@@ -365,13 +365,24 @@ def test_until_gives_a_rounds_numbers_after_its_runs_went_on(tmp_path):
             writer.add_scalar("losses/value_loss", 9.0, step)
             writer.add_scalar("charts/SPS", 1.0, step, walltime=1.9e9 + step)
         writer.close()
+    sys.path.insert(0, os.path.join(ROOT, "scripts"))
+    import plot
+
+    run = "envA__bae__2"
+    round_logs, until_logs, later_logs = (
+        plot.read_run(str(tmp_path / folder / run), until)
+        for folder, until in (("round", None), ("continued", 2000), ("continued", None))
+    )
+    assert round_logs.keys() == until_logs.keys() == later_logs.keys()
+    for tag in round_logs:
+        assert np.array_equal(np.asarray(round_logs[tag]), np.asarray(until_logs[tag])), tag
+        if tag != "losses/policy_loss":  # the only one the continuation did not log
+            assert not np.array_equal(np.asarray(round_logs[tag]), np.asarray(later_logs[tag])), tag
     round_out = run_plot(tmp_path / "round", tmp_path / "round_out", 200)
     until_out = run_plot(tmp_path / "continued", tmp_path / "until_out", 200, "--until", "2000")
-    later_out = run_plot(tmp_path / "continued", tmp_path / "later_out", 200)
     for table in ("results.csv", "comparison.csv", "seeds.csv"):
         round_rows, until_rows = (list(csv.DictReader(open(out / table))) for out in (round_out, until_out))
         assert same_table(round_rows, until_rows), table
-        assert not same_table(round_rows, list(csv.DictReader(open(later_out / table)))), table
     refused = subprocess.run(
         [
             sys.executable,
