@@ -40,6 +40,7 @@ def test_statistics_of_a_batch_of_resamples_equal_one_at_a_time():
     )
 
 
+@pytest.mark.slow  # thousands of rliable resamples: a statistics cross-check, not a unit test
 def test_intervals_agree_with_rliables_within_monte_carlo_error():
     rng = np.random.default_rng(0)
     x, y = rng.normal(size=(10, 2)), rng.normal(0.5, size=(8, 2))

@@ -334,6 +334,7 @@ def test_grid_rows_hold_only_the_panels_each_environment_has(tmp_path):
     assert all(ax.axison and ax.lines for row in rows for ax in row.axes)
 
 
+@SLOW  # plot.py three times over
 def test_an_environments_intervals_do_not_depend_on_the_other_environments_and_envs_selects_it(tmp_path):
     write_synthetic_runs(tmp_path / "runs")
     tables, rows = {}, {}
