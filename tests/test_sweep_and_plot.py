@@ -565,11 +565,12 @@ def test_paper_budget_blocks_run_in_order_on_the_frozen_code_and_unknown_blocks_
 
 
 def test_paper_budget_lanes_run_every_run_once_two_at_a_time_without_waiting_at_a_block_end(tmp_path):
-    # A stand-in for python that logs its run's start and end around a 1 s sleep.
+    # A stand-in for python that logs its run's start and end around a 2 s sleep (long beside a loaded machine's
+    # process starts).
     fake = tmp_path / "fake_python"
     fake.write_text(
         '#!/usr/bin/env bash\nname=$(echo "$*" | sed "s/.*--run-name \\([^ ]*\\).*/\\1/")\n'
-        'echo "start $name $(date +%s.%N)" >> "$FAKE_CALLS"\nsleep 1\n'
+        'echo "start $name $(date +%s.%N)" >> "$FAKE_CALLS"\nsleep 2\n'
         'echo "end $name $(date +%s.%N)" >> "$FAKE_CALLS"\n'
     )
     fake.chmod(0o755)
