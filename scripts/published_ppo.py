@@ -25,8 +25,8 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import plot  # noqa: E402
 from tensorboard_logs import read_scalars  # noqa: E402
 
-PUBLISHED = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "docs", "results", "published")
-PUBLISHED = os.path.join(PUBLISHED, "procgen_ppo_easy200.csv")
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+PUBLISHED = os.path.join(ROOT, "docs", "results", "published", "procgen_ppo_easy200.csv")
 SPLITS = {"train": "charts/episodic_return", "test": "charts/test_episodic_return"}
 WINDOW = 100  # episodes in eprewmean
 HALF_SPAN = 3  # the 7 updates centred on a step
