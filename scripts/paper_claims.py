@@ -1,6 +1,6 @@
 """The paper's claims on its continuous tasks and on Procgen, each checked against a sweep's runs.
 
-    python scripts/paper_claims.py RESULTS_DIR [--margin 10] [--min-seeds 4] [--reps 2000]
+    python scripts/paper_claims.py RESULTS_DIR [--margin 10] [--min-seeds 4] [--reps 2000] [--variants M ...]
 
 Reads RESULTS_DIR/seeds.csv (written by scripts/plot.py: each seed's final and whole-run mean train return, the
 same of its test return where logged (Procgen's test levels), and its mean value and policy loss) and writes
@@ -22,6 +22,9 @@ either, "too few seeds": at 3 seeds against 3 even a complete separation (every 
 Y, which the bootstrap reads as P = 1.00 [1.00, 1.00]) has a two-sided permutation p of 2 / C(6, 3) = 0.1, at 4
 against 4 of 0.03, so the default asks for 4 of each; fewer, and the intervals would claim a certainty the seeds
 cannot give.
+
+--variants M ... adds, for each method M of seeds.csv (a BAE variant such as bae-m4, run with --label), the claims
+"M beats GAE" and "M beats BAE" on every task the runs have, final and whole-run return.
 """
 
 import argparse
@@ -93,9 +96,14 @@ def read_seeds(path):
     return table
 
 
-def claim_rows(seeds, margin, min_seeds, reps):
+def variant_claims(variants, tasks):
+    """The claims "M beats GAE" and "M beats BAE" of each variant M, on the tasks given."""
+    return [(f"{m} beats {y.upper()}", "beats", m, y, tasks, RETURNS) for m in variants for y in ("gae", "bae")]
+
+
+def claim_rows(seeds, margin, min_seeds, reps, claims=CLAIMS):
     rows, present = [], {env for env, _ in seeds}
-    for claim, relation, x, y, tasks, scores in CLAIMS:
+    for claim, relation, x, y, tasks, scores in claims:
         for task in (task for task in tasks if task in present):
             for score, column in scores.items():
                 row = {"claim": claim, "x": x, "relation": relation, "y": y, "task": task, "score": score}
@@ -154,6 +162,13 @@ def main():
         "--min-seeds", type=int, default=4, help="the fewest seeds of X and of Y that get a verdict (at least 2)"
     )
     p.add_argument("--reps", type=int, default=2000, help="bootstrap resamples for the confidence intervals")
+    p.add_argument(
+        "--variants",
+        nargs="+",
+        default=[],
+        metavar="M",
+        help="methods of seeds.csv (BAE variants, e.g. bae-m4) also checked against GAE and BAE on every task",
+    )
     args = p.parse_args()
     path = os.path.join(args.results_dir, "seeds.csv")
     if not os.path.isfile(path):
@@ -162,7 +177,14 @@ def main():
         p.exit(2, f"paper_claims.py: error: --margin must be positive, got {args.margin:g}\n")
     if args.min_seeds < 2:
         p.exit(2, f"paper_claims.py: error: --min-seeds must be at least 2, got {args.min_seeds}\n")
-    rows = claim_rows(read_seeds(path), args.margin, args.min_seeds, args.reps)
+    seeds = read_seeds(path)
+    methods = sorted({method for _, method in seeds})
+    unknown = [m for m in args.variants if m not in methods]
+    if unknown:
+        known = ", ".join(methods)
+        p.exit(2, f"paper_claims.py: error: --variants: no runs of {unknown[0]!r} in seeds.csv (it has {known})\n")
+    tasks = sorted({env for env, _ in seeds})
+    rows = claim_rows(seeds, args.margin, args.min_seeds, args.reps, CLAIMS + variant_claims(args.variants, tasks))
     write_claims(rows, args.results_dir, args.margin, args.min_seeds)
     counts = {v: sum(r["verdict"] == v for r in rows) for v in VERDICTS}
     print(f"wrote claims.md and claims.csv to {args.results_dir}: " + ", ".join(f"{n} {v}" for v, n in counts.items()))

@@ -132,6 +132,45 @@ def test_claims_table_on_known_seeds(tmp_path):
     assert claims("--min-seeds", "3")[fails]["verdict"] == "reproduced"
 
 
+def test_variant_claims_against_gae_and_bae_on_every_task(tmp_path):
+    cartpole, cheetah = "dm_control-cartpole-three_poles-v0", "HalfCheetahBulletEnv-v0"
+    write_seeds(
+        tmp_path / "seeds.csv",
+        {
+            (cartpole, "gae"): [100.0, 101.0, 102.0, 103.0, 104.0, 105.0],
+            (cartpole, "bae"): [110.0, 111.0, 112.0, 113.0, 114.0, 115.0],
+            (cartpole, "bae-m4"): [150.0, 151.0, 152.0, 153.0],  # above every GAE and BAE seed
+            (cartpole, "bae-noise"): [105.0, 106.0, 107.0, 108.0],  # above GAE, below BAE
+            (cheetah, "gae"): [1000.0, 1001.0, 1002.0, 1003.0],
+            (cheetah, "bae"): [1000.0, 1001.0, 1002.0, 1003.0],
+            (cheetah, "bae-m4"): [1000.5, 1001.5, 1002.5, 1003.5],  # no variant bae-noise on HalfCheetah
+        },
+    )
+    result = subprocess.run(
+        [sys.executable, CLAIMS, str(tmp_path), "--reps", "500", "--variants", "bae-m4", "bae-noise"],
+        capture_output=True,
+        text=True,
+    )
+    assert result.returncode == 0, result.stderr
+    rows = {(r["claim"], r["task"], r["score"]): r for r in csv.DictReader(open(tmp_path / "claims.csv"))}
+    m4 = rows["bae-m4 beats BAE", cartpole, "final return"]
+    assert (m4["x"], m4["y"], m4["x_seeds"], m4["y_seeds"]) == ("bae-m4", "bae", "4", "6")
+    assert float(m4["p_ci_low"]) == 1.0 and m4["verdict"] == "reproduced"
+    assert rows["bae-m4 beats GAE", cartpole, "whole-run mean return"]["verdict"] == "reproduced"
+    assert rows["bae-noise beats GAE", cartpole, "final return"]["verdict"] == "reproduced"
+    assert rows["bae-noise beats BAE", cartpole, "final return"]["verdict"] == "not reproduced"
+    assert rows["bae-m4 beats GAE", cheetah, "final return"]["verdict"] == "not reproduced"  # within 0.1%
+    assert rows["bae-noise beats GAE", cheetah, "final return"]["verdict"] == "not run"
+    assert not [key for key in rows if key[0].startswith("bae-") and "loss" in key[2]]
+    assert "| bae-m4 beats BAE | BAE-M4-PPO | beats | BAE-PPO |" in (tmp_path / "claims.md").read_text()
+    result = subprocess.run(
+        [sys.executable, CLAIMS, str(tmp_path), "--variants", "bae-wide"], capture_output=True, text=True
+    )
+    assert result.returncode == 2 and result.stderr == (
+        "paper_claims.py: error: --variants: no runs of 'bae-wide' in seeds.csv (it has bae, bae-m4, bae-noise, gae)\n"
+    )
+
+
 def test_claims_refuse_bad_input_in_one_line_and_explain_their_flags(tmp_path):
     result = subprocess.run([sys.executable, CLAIMS, str(tmp_path)], capture_output=True, text=True)
     assert result.returncode == 2 and result.stderr.count("\n") == 1 and "run scripts/plot.py" in result.stderr
