@@ -487,6 +487,37 @@ def test_committed_results_regenerate_from_the_committed_logs(tmp_path, runs, ta
             assert same_table(list(csv.DictReader(regenerated)), list(csv.DictReader(committed))), name
 
 
+@pytest.mark.slow
+def test_committed_study_tables_regenerate_from_the_committed_logs(tmp_path):
+    """docs/results/bae_study/cartpole_tables: plot.py and paper_claims.py --variants on links to the study's
+    Cartpole runs and the committed GAE and BAE seeds 1-10 (RESULTS.md's commands)."""
+    docs, cartpole = os.path.join(ROOT, "docs", "results"), "dm_control-cartpole-three_poles-v0"
+    links = tmp_path / "links"
+    links.mkdir()
+    runs = [os.path.join(docs, "2M", f"{cartpole}__{m}__{s}") for m in ("gae", "bae") for s in range(1, 11)]
+    runs += [
+        os.path.join(docs, "bae_study", f"{cartpole}__bae-{v}__{s}")
+        for v in ("m4", "wide", "noise")
+        for s in range(1, 6)
+    ]
+    for run in runs:
+        os.symlink(run, links / os.path.basename(run))
+    out = tmp_path / "out"
+    scripts = os.path.join(ROOT, "scripts")
+    for command in (
+        [os.path.join(scripts, "plot.py"), str(links), "--out", str(out)],
+        [os.path.join(scripts, "paper_claims.py"), str(out), "--variants", "bae-m4", "bae-wide", "bae-noise"],
+    ):
+        result = subprocess.run([sys.executable, *command], capture_output=True, text=True)
+        assert result.returncode == 0, result.stderr
+    for name in ("comparison.csv", "seeds.csv", "claims.csv"):
+        with (
+            open(os.path.join(docs, "bae_study", "cartpole_tables", name)) as committed,
+            open(out / name) as regenerated,
+        ):
+            assert same_table(list(csv.DictReader(regenerated)), list(csv.DictReader(committed))), name
+
+
 def test_paper_budget_blocks_run_in_order_on_the_frozen_code_and_unknown_blocks_are_refused(tmp_path):
     script = os.path.join(ROOT, "scripts", "paper_budget.sh")
     frozen = tmp_path / "frozen"
