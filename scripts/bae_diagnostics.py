@@ -1,6 +1,7 @@
 """How far BAE moved the advantages from GAE's over whole runs: the charts/bae_* diagnostics of BAE runs.
 
     python scripts/bae_diagnostics.py RUN [RUN ...] [--csv OUT.csv] [--figure OUT.png]
+        [--comparison COMPARISON.csv --dose-figure OUT.png --dose-csv OUT.csv]
 
 For each run folder (one logged by --method bae) it prints the mean over all updates of the value gap
 (mean |V(f(s)) - V(s)|), the relative L2 distance of BAE's raw advantages from GAE's on the clean values,
@@ -9,6 +10,12 @@ of updates, the value error sqrt(2 x value loss) for scale, and the final return
 of its episodes, as plot.py's). A GAE run (<env>__gae__<seed>) is at distance 0 by definition; any other
 folder without the diagnostics is refused. --figure draws the dose-response: each run's final return
 against its advantage distance, one panel per environment, coloured by method as plot.py colours them.
+
+--dose-figure and --dose-csv give it per method and environment, against GAE: the mean of the runs' advantage
+distances (and their range) against the method's IQM difference to GAE's in % of GAE's IQM, with its 95% CI,
+final and whole-run mean return, from --comparison (scripts/plot.py's comparison.csv of the method's seeds). A run
+labelled diag (<env>__bae-diag__<seed>, --label diag) logs the diagnostics of the default BAE: its distance
+stands for method bae, whose returns the comparison holds.
 """
 
 import argparse
@@ -66,12 +73,90 @@ def dose_figure(rows, path):
     plot.plt.close(fig)
 
 
+DOSE_SCORES = ("final", "whole-run mean")
+
+
+def dose_points(rows, comparison):
+    """Per (env, method) of rows: the runs' advantage distances (mean, min, max) and, per score of DOSE_SCORES,
+    the IQM difference to GAE's with its CI in % of GAE's IQM, from comparison ({(env, score, method): row} of
+    plot.py's comparison.csv). A method missing from comparison raises KeyError."""
+    distances = {}
+    for r in rows:
+        method = "bae" if r["method"] == "bae-diag" else r["method"]
+        distances.setdefault((r["env"], method), []).append(r["advantage_distance"])
+    points = []
+    for (env, method), values in sorted(distances.items()):
+        point = {"env": env, "method": method, "runs": len(values), "distance": float(np.mean(values))}
+        point.update(distance_min=float(np.min(values)), distance_max=float(np.max(values)))
+        for score in DOSE_SCORES:
+            key = score.replace(" ", "_").replace("-", "_")
+            scale = 100 / abs(float(comparison[env, score, "gae"]["iqm"]))
+            if method == "gae":
+                point.update({f"{key}_pct": 0.0, f"{key}_pct_ci_low": 0.0, f"{key}_pct_ci_high": 0.0})
+                continue
+            row = comparison[env, score, method]
+            for end in ("", "_ci_low", "_ci_high"):
+                point[f"{key}_pct{end}"] = float(row[f"iqm_minus_gae{end}"]) * scale
+        points.append(point)
+    return points
+
+
+def dose_points_figure(points, path):
+    """Return difference to GAE against advantage distance, a panel per score, a marker per environment."""
+    methods = plot.ordered({p["method"] for p in points})
+    envs = sorted({p["env"] for p in points})
+    markers = dict(zip(envs, "osD^v<>"))
+    fig, axes = plot.plt.subplots(1, len(DOSE_SCORES), figsize=(6 * len(DOSE_SCORES), 4.5), squeeze=False)
+    for ax, score in zip(axes[0], DOSE_SCORES):
+        key = score.replace(" ", "_").replace("-", "_")
+        for p in points:
+            y = p[f"{key}_pct"]
+            ax.errorbar(
+                p["distance"],
+                y,
+                xerr=[[p["distance"] - p["distance_min"]], [p["distance_max"] - p["distance"]]],
+                yerr=[[y - p[f"{key}_pct_ci_low"]], [p[f"{key}_pct_ci_high"] - y]],
+                fmt=markers[p["env"]],
+                color=plot.colour(p["method"], methods),
+                capsize=3,
+                label=f"{plot.method_label(p['method'])}, {p['env']}",
+            )
+        ax.axhline(0, color="grey", linewidth=0.8)
+        ax.set(
+            title=f"{score} return",
+            xlabel="advantage distance from GAE (whole-run mean; bar: range over runs)",
+            ylabel="IQM - GAE's IQM, % of GAE's (95% CI)",
+        )
+    axes[0][-1].legend(fontsize="x-small", loc="best")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plot.plt.close(fig)
+
+
+def read_comparison(path):
+    """{(env, score, method): row} of a plot.py comparison.csv."""
+    with open(path) as f:
+        return {(r["env"], r["score"], r["method"]): r for r in csv.DictReader(f)}
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("runs", nargs="+", help="run folders of --method bae runs (and gae runs, at distance 0)")
     p.add_argument("--csv", help="also write the table to this file")
     p.add_argument("--figure", help="also draw final return against advantage distance to this PNG")
+    p.add_argument("--comparison", help="plot.py's comparison.csv of these methods' seeds (for --dose-*)")
+    p.add_argument("--dose-figure", help="also draw each method's return difference to GAE against its distance")
+    p.add_argument("--dose-csv", help="also write those points to this file")
     args = p.parse_args(argv)
+    if (args.dose_figure or args.dose_csv) and not args.comparison:
+        p.exit(
+            2, "bae_diagnostics.py: error: --dose-figure and --dose-csv need --comparison (plot.py's comparison.csv)\n"
+        )
+    comparison = {}
+    if args.comparison:
+        if not os.path.isfile(args.comparison):
+            p.exit(2, f"bae_diagnostics.py: error: --comparison: no such file {args.comparison}\n")
+        comparison = read_comparison(args.comparison)
     rows = []
     for run in args.runs:
         name = os.path.basename(os.path.normpath(run))
@@ -101,6 +186,19 @@ def main(argv=None):
             writer.writerows(rows)
     if args.figure:
         dose_figure(rows, args.figure)
+    if args.comparison:
+        try:
+            points = dose_points(rows, comparison)
+        except KeyError as e:
+            env, score, method = e.args[0]
+            p.exit(2, f"bae_diagnostics.py: error: {args.comparison} has no {score} row of {method} on {env}\n")
+        if args.dose_csv:
+            with open(args.dose_csv, "w", newline="") as f:
+                writer = csv.DictWriter(f, fieldnames=list(points[0]))
+                writer.writeheader()
+                writer.writerows(points)
+        if args.dose_figure:
+            dose_points_figure(points, args.dose_figure)
 
 
 if __name__ == "__main__":

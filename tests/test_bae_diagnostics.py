@@ -66,3 +66,63 @@ def test_a_bae_run_without_the_diagnostics_is_refused_in_one_line(tmp_path):
     result = run(str(tmp_path / "envA__bae__1"))
     assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1
     assert "has no charts/bae_advantage_distance" in result.stderr
+
+
+def test_dose_points_per_method_against_gae_with_the_diag_run_standing_for_bae(tmp_path):
+    for name, distance in [("envA__bae-m4__1", 0.2), ("envA__bae-m4__2", 0.4), ("envA__bae-diag__1", 0.1)]:
+        write_run(tmp_path / name, 4, [1.0], {tag: [distance] * 4 for tag in TAGS})
+    write_run(tmp_path / "envA__gae__1", 4, [1.0], {})
+    comparison = tmp_path / "comparison.csv"
+    with open(comparison, "w", newline="") as f:
+        writer = csv.DictWriter(
+            f, fieldnames=["env", "score", "method", "iqm", *[f"iqm_minus_gae{e}" for e in ("", "_ci_low", "_ci_high")]]
+        )
+        writer.writeheader()
+        for score, gae_iqm in (("final", 200.0), ("whole-run mean", -50.0)):
+            writer.writerow({"env": "envA", "score": score, "method": "gae", "iqm": gae_iqm})
+            writer.writerow(
+                {
+                    "env": "envA",
+                    "score": score,
+                    "method": "bae",
+                    "iqm": 0,
+                    "iqm_minus_gae": -10.0,
+                    "iqm_minus_gae_ci_low": -20.0,
+                    "iqm_minus_gae_ci_high": 4.0,
+                }
+            )
+            writer.writerow(
+                {
+                    "env": "envA",
+                    "score": score,
+                    "method": "bae-m4",
+                    "iqm": 0,
+                    "iqm_minus_gae": 2.0,
+                    "iqm_minus_gae_ci_low": -1.0,
+                    "iqm_minus_gae_ci_high": 6.0,
+                }
+            )
+    runs = [str(tmp_path / n) for n in ("envA__bae-m4__1", "envA__bae-m4__2", "envA__bae-diag__1", "envA__gae__1")]
+    out, figure = tmp_path / "dose.csv", tmp_path / "dose.png"
+    result = run(*runs, "--comparison", str(comparison), "--dose-csv", str(out), "--dose-figure", str(figure))
+    assert result.returncode == 0, result.stderr
+    points = {r["method"]: r for r in csv.DictReader(open(out))}
+    assert sorted(points) == ["bae", "bae-m4", "gae"]
+    m4, bae, gae = points["bae-m4"], points["bae"], points["gae"]
+    assert (m4["runs"], float(m4["distance_min"]), float(m4["distance_max"])) == (
+        "2",
+        pytest.approx(0.2),
+        pytest.approx(0.4),
+    )
+    assert float(m4["distance"]) == pytest.approx(0.3)
+    assert [float(m4[f"final_pct{e}"]) for e in ("", "_ci_low", "_ci_high")] == [1.0, -0.5, 3.0]  # % of 200
+    assert [float(m4[f"whole_run_mean_pct{e}"]) for e in ("", "_ci_low", "_ci_high")] == [4.0, -2.0, 12.0]  # of |-50|
+    assert (bae["runs"], float(bae["distance"]), float(bae["final_pct"])) == ("1", pytest.approx(0.1), -5.0)
+    assert float(gae["distance"]) == 0.0 and float(gae["final_pct"]) == 0.0
+    assert figure.stat().st_size > 10_000
+    result = run(*runs[:2], str(tmp_path / "envA__gae__1"), "--dose-csv", str(out))
+    assert result.returncode == 2 and "--dose-figure and --dose-csv need --comparison" in result.stderr
+    write_run(tmp_path / "envA__bae-wide__1", 4, [1.0], {tag: [0.5] * 4 for tag in TAGS})
+    result = run(str(tmp_path / "envA__bae-wide__1"), "--comparison", str(comparison), "--dose-csv", str(out))
+    assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1
+    assert "has no final row of bae-wide on envA" in result.stderr
