@@ -14,8 +14,8 @@ against its advantage distance, one panel per environment, coloured by method as
 --dose-figure and --dose-csv give it per method and environment, against GAE: the mean of the runs' advantage
 distances (and their range) against the method's IQM difference to GAE's in % of GAE's IQM, with its 95% CI,
 final and whole-run mean return, from --comparison (scripts/plot.py's comparison.csv of the method's seeds). A run
-labelled diag (<env>__bae-diag__<seed>, --label diag) logs the diagnostics of the default BAE: its distance
-stands for method bae, whose returns the comparison holds.
+labelled diag (<env>__<method>-diag__<seed>, --label diag, as bae-diag) logs the diagnostics of the method's
+default: its distance stands for that method's, whose returns the comparison holds.
 """
 
 import argparse
@@ -73,7 +73,7 @@ def dose_figure(rows, path):
     plot.plt.close(fig)
 
 
-DOSE_SCORES = ("final", "whole-run mean")
+DOSE_SCORES = {"final": "final", "whole-run mean": "whole_run_mean"}  # comparison.csv score: column prefix
 
 
 def dose_points(rows, comparison):
@@ -82,14 +82,12 @@ def dose_points(rows, comparison):
     plot.py's comparison.csv). A method missing from comparison raises KeyError."""
     distances = {}
     for r in rows:
-        method = "bae" if r["method"] == "bae-diag" else r["method"]
-        distances.setdefault((r["env"], method), []).append(r["advantage_distance"])
+        distances.setdefault((r["env"], r["method"].removesuffix("-diag")), []).append(r["advantage_distance"])
     points = []
     for (env, method), values in sorted(distances.items()):
         point = {"env": env, "method": method, "runs": len(values), "distance": float(np.mean(values))}
         point.update(distance_min=float(np.min(values)), distance_max=float(np.max(values)))
-        for score in DOSE_SCORES:
-            key = score.replace(" ", "_").replace("-", "_")
+        for score, key in DOSE_SCORES.items():
             scale = 100 / abs(float(comparison[env, score, "gae"]["iqm"]))
             if method == "gae":
                 point.update({f"{key}_pct": 0.0, f"{key}_pct_ci_low": 0.0, f"{key}_pct_ci_high": 0.0})
@@ -107,8 +105,7 @@ def dose_points_figure(points, path):
     envs = sorted({p["env"] for p in points})
     markers = dict(zip(envs, "osD^v<>"))
     fig, axes = plot.plt.subplots(1, len(DOSE_SCORES), figsize=(6 * len(DOSE_SCORES), 4.5), squeeze=False)
-    for ax, score in zip(axes[0], DOSE_SCORES):
-        key = score.replace(" ", "_").replace("-", "_")
+    for ax, (score, key) in zip(axes[0], DOSE_SCORES.items()):
         for p in points:
             y = p[f"{key}_pct"]
             ax.errorbar(
@@ -180,10 +177,7 @@ def main(argv=None):
     for r in rows:  # a GAE run has only its distance, 0
         print(f"{r['run']:52s} {r['updates']:7d} " + " ".join(f"{r[c]:8.3f}" if c in r else " " * 8 for c in columns))
     if args.csv:
-        with open(args.csv, "w", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=["run", "env", "method", "updates", *columns])
-            writer.writeheader()
-            writer.writerows(rows)
+        plot.write_csv(args.csv, rows, ["run", "env", "method", "updates", *columns])
     if args.figure:
         dose_figure(rows, args.figure)
     if args.comparison:
@@ -193,10 +187,7 @@ def main(argv=None):
             env, score, method = e.args[0]
             p.exit(2, f"bae_diagnostics.py: error: {args.comparison} has no {score} row of {method} on {env}\n")
         if args.dose_csv:
-            with open(args.dose_csv, "w", newline="") as f:
-                writer = csv.DictWriter(f, fieldnames=list(points[0]))
-                writer.writeheader()
-                writer.writerows(points)
+            plot.write_csv(args.dose_csv, points)
         if args.dose_figure:
             dose_points_figure(points, args.dose_figure)
 
