@@ -489,32 +489,19 @@ def test_committed_results_regenerate_from_the_committed_logs(tmp_path, runs, ta
 
 @pytest.mark.slow
 def test_committed_study_tables_regenerate_from_the_committed_logs(tmp_path):
-    """docs/results/bae_study/cartpole_tables: plot.py and paper_claims.py --variants on links to the study's
-    Cartpole runs and the committed GAE and BAE seeds 1-10 (RESULTS.md's commands)."""
-    docs, cartpole = os.path.join(ROOT, "docs", "results"), "dm_control-cartpole-three_poles-v0"
-    links = tmp_path / "links"
-    links.mkdir()
-    runs = [os.path.join(docs, "2M", f"{cartpole}__{m}__{s}") for m in ("gae", "bae") for s in range(1, 11)]
-    runs += [
-        os.path.join(docs, "bae_study", f"{cartpole}__bae-{v}__{s}")
-        for v in ("m4", "wide", "noise")
-        for s in range(1, 6)
-    ]
-    for run in runs:
-        os.symlink(run, links / os.path.basename(run))
+    """docs/results/bae_study/tables: what scripts/bae_study_report.sh makes of the study's committed runs and
+    the committed GAE and BAE seeds 1-10 (RESULTS.md's command)."""
     out = tmp_path / "out"
-    scripts = os.path.join(ROOT, "scripts")
-    for command in (
-        [os.path.join(scripts, "plot.py"), str(links), "--out", str(out)],
-        [os.path.join(scripts, "paper_claims.py"), str(out), "--variants", "bae-m4", "bae-wide", "bae-noise"],
-    ):
-        result = subprocess.run([sys.executable, *command], capture_output=True, text=True)
-        assert result.returncode == 0, result.stderr
-    for name in ("comparison.csv", "seeds.csv", "claims.csv"):
-        with (
-            open(os.path.join(docs, "bae_study", "cartpole_tables", name)) as committed,
-            open(out / name) as regenerated,
-        ):
+    result = subprocess.run(
+        ["bash", os.path.join(ROOT, "scripts", "bae_study_report.sh"), str(out)],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "PYTHON": sys.executable},
+    )
+    assert result.returncode == 0, result.stderr
+    tables = os.path.join(ROOT, "docs", "results", "bae_study", "tables")
+    for name in ("comparison.csv", "seeds.csv", "claims.csv", "diagnostics.csv", "dose.csv"):
+        with open(os.path.join(tables, name)) as committed, open(out / name) as regenerated:
             assert same_table(list(csv.DictReader(regenerated)), list(csv.DictReader(committed))), name
 
 
