@@ -6,8 +6,9 @@
 For each run folder (one logged by --method bae) it prints the mean over all updates of the value gap
 (mean |V(f(s)) - V(s)|), the relative L2 distance of BAE's raw advantages from GAE's on the clean values,
 their correlation and the share of steps whose sign differs, the distance over the first and the last 10%
-of updates, the value error sqrt(2 x value loss) for scale, and the final return (the mean of the last 10%
-of its episodes, as plot.py's). A GAE run (<env>__gae__<seed>) is at distance 0 by definition; any other
+of updates, its root mean square over all updates (squares add over independent parts of the change), the
+value error sqrt(2 x value loss) for scale, and the final return (the mean of the last 10% of its episodes,
+as plot.py's). A GAE run (<env>__gae__<seed>) is at distance 0 by definition; any other
 folder without the diagnostics is refused. --figure draws the dose-response: each run's final return
 against its advantage distance, one panel per environment, coloured by method as plot.py colours them.
 
@@ -43,6 +44,7 @@ def run_summary(scalars):
         **{name: float(values.mean()) for name, values in series.items()},
         "distance_first_10pct": float(series["advantage_distance"][:tenth].mean()),
         "distance_last_10pct": float(series["advantage_distance"][-tenth:].mean()),
+        "distance_rms": float(np.sqrt((series["advantage_distance"] ** 2).mean())),
         "value_error": float(np.sqrt(2 * value_loss).mean()),
     }
 
@@ -170,9 +172,9 @@ def main(argv=None):
         else:
             summary = run_summary(scalars)
         rows.append({"run": name, "env": env, "method": method, **summary, "final_return": final_return(scalars)})
-    columns = ("value_gap", "advantage_distance", "distance_first_10pct", "distance_last_10pct")
+    columns = ("value_gap", "advantage_distance", "distance_first_10pct", "distance_last_10pct", "distance_rms")
     columns += ("advantage_correlation", "advantage_sign_flips", "value_error", "final_return")
-    header = ("gap", "dist", "first", "last", "corr", "flips", "v err", "return")
+    header = ("gap", "dist", "first", "last", "rms", "corr", "flips", "v err", "return")
     print(f"{'run':52s} {'updates':>7s} " + " ".join(f"{h:>8s}" for h in header))
     for r in rows:  # a GAE run has only its distance, 0
         print(f"{r['run']:52s} {r['updates']:7d} " + " ".join(f"{r[c]:8.3f}" if c in r else " " * 8 for c in columns))

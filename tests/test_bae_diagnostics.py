@@ -54,6 +54,8 @@ def test_table_figure_and_gae_at_distance_zero(tmp_path):
         assert float(bae[tag]) == pytest.approx(diagnostics[tag].mean(), rel=1e-6), tag
     assert float(bae["distance_first_10pct"]) == pytest.approx(diagnostics["advantage_distance"][:2].mean(), rel=1e-6)
     assert float(bae["distance_last_10pct"]) == pytest.approx(diagnostics["advantage_distance"][-2:].mean(), rel=1e-6)
+    rms = np.sqrt((diagnostics["advantage_distance"] ** 2).mean())
+    assert float(bae["distance_rms"]) == pytest.approx(rms, rel=1e-6)
     assert float(bae["value_error"]) == pytest.approx(np.sqrt(np.arange(1, 21)).mean(), rel=1e-6)
     assert float(bae["final_return"]) == pytest.approx(29.0) and (bae["env"], bae["method"]) == ("envA", "bae-wide")
     gae = rows["envA__gae__1"]

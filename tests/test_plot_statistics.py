@@ -134,4 +134,5 @@ def test_bae_diagnostics_summarise_each_tag_over_the_whole_run_and_its_ends():
     assert summary["distance_first_10pct"] == pytest.approx(0.15) and summary["distance_last_10pct"] == pytest.approx(
         1.95
     )
+    assert summary["distance_rms"] == pytest.approx(np.sqrt(np.mean(np.square(distance))))
     assert summary["value_error"] == pytest.approx(0.2)
