@@ -30,9 +30,9 @@ variants=(bae-m4 bae-wide bae-noise)
 py=${PYTHON:-$root/.venv/bin/python}
 
 mkdir -p "$out/runs"
+shopt -s nullglob  # a variant or bae-diag run not there is left out
 diagnosed=()
 for env in HalfCheetahBulletEnv-v0 dm_control-cartpole-three_poles-v0; do
-  shopt -s nullglob
   runs=()
   for variant in "${variants[@]}"; do runs+=("$study/${env}__${variant}__"*); done
   [ ${#runs[@]} -gt 0 ] || continue
@@ -42,7 +42,6 @@ for env in HalfCheetahBulletEnv-v0 dm_control-cartpole-three_poles-v0; do
     ln -sfn "$run" "$out/runs/$(basename "$run")"
   done
   diagnosed+=("${runs[@]}" "$study/${env}__bae-diag__"* "${gae[@]}")
-  shopt -u nullglob
 done
 [ ${#diagnosed[@]} -gt 0 ] || die "no study runs in $study"
 

@@ -505,6 +505,14 @@ def test_committed_study_tables_regenerate_from_the_committed_logs(tmp_path):
             assert same_table(list(csv.DictReader(regenerated)), list(csv.DictReader(committed))), name
 
 
+def test_study_report_refuses_a_missing_or_second_out_folder_in_one_line(tmp_path):
+    script = os.path.join(ROOT, "scripts", "bae_study_report.sh")
+    for args in ([], [str(tmp_path / "a"), str(tmp_path / "b")], ["--out"]):
+        result = subprocess.run(["bash", script, *args], capture_output=True, text=True)
+        assert result.returncode == 2 and result.stderr.startswith("bae_study_report.sh: error:"), args
+        assert len(result.stderr.splitlines()) == 1 and not os.listdir(tmp_path), args
+
+
 def test_paper_budget_blocks_run_in_order_on_the_frozen_code_and_unknown_blocks_are_refused(tmp_path):
     script = os.path.join(ROOT, "scripts", "paper_budget.sh")
     frozen = tmp_path / "frozen"
