@@ -18,6 +18,7 @@ import io
 import os
 import pickle
 import pickletools
+import platform
 import random
 import signal
 import subprocess
@@ -49,6 +50,7 @@ AUG_KIND = "vector"
 # Paper, Sec. IV-A: BAE scales by U[0.8, 1.4]; RAD and DrAC by amplitude_scale's own range, U[0.6, 1.2].
 METHOD_AUG_DEFAULTS = {"bae": {"low": 0.8, "high": 1.4}}
 RETURN_WINDOW = 20  # episodes whose mean return each update prints
+RESUMED_EPISODES = "the environments start fresh episodes"  # gymnasium cannot save a simulator's state
 RETURN_DECIMALS = 1
 SEED_RANGE = "[0, 4294967296)"  # numpy seeds are below 2**32
 
@@ -259,6 +261,7 @@ def main(argv=None):
     checkpoint, args.run_dir, args.run_name = resolve_run(args)
     run_path = writable_run_folder(args)
     args.git_commit = git_commit()  # logged with the hyperparameters: one code version per comparison
+    vars(args).update(machine(device))  # and the platform: a comparison whose runs changed CPU shows it
 
     envs = make_vector_env(args.env_id, args.num_envs, args.gamma)
     obs_dim = int(np.prod(envs.single_observation_space.shape))
@@ -753,7 +756,8 @@ def record_episode(env, policy, path, seed, max_steps=None):
 # Arguments that may change when a run is resumed (where it writes, what it records, how fast the same update
 # runs); every other one must match.
 RESUMABLE_CHANGES = set(
-    "resume run_name run_dir checkpoint_every save_model cuda num_threads git_commit track wandb_project_name "
+    "resume run_name run_dir checkpoint_every save_model cuda num_threads git_commit cpu cpu_capability native_bf16 "
+    "device track wandb_project_name "
     "wandb_entity capture_video video_every video_max_steps".split()
 ) | {"compile"}  # this script's own
 # Besides tensors and plain containers, checkpoints and models hold numpy arrays and scalars (normalisation
@@ -763,12 +767,27 @@ NUMPY_TYPES = [
     np.core.multiarray.scalar,
     np.ndarray,
     np.dtype,
-    *(type(np.dtype(t)) for t in (np.float64, np.float32, np.uint32, np.int64)),
+    *(type(np.dtype(t)) for t in (np.float64, np.float32, np.uint32, np.int64, np.bool_)),
 ]
 
 
 class CheckpointError(Exception):
     pass
+
+
+def machine(device):
+    """The platform a run (or its resumed part) runs on: the CPU's model name, the instruction set torch
+    dispatches to, whether oneDNN runs bfloat16 natively, and the torch device."""
+    cpu = None
+    with contextlib.suppress(OSError):
+        with open("/proc/cpuinfo") as f:
+            cpu = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), None)
+    return {
+        "cpu": cpu or platform.processor() or platform.machine(),
+        "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        "native_bf16": torch.ops.mkldnn._is_mkldnn_bf16_supported(),
+        "device": str(device),
+    }
 
 
 def git_commit():
@@ -973,7 +992,7 @@ def restore_state(checkpoint, stateful, generators, run_path, args):
         f"after update {checkpoint['iteration']} (step {checkpoint['global_step']})",
         checkpoint["args"].get("git_commit"),
     )
-    print(f"resuming {run_path} {resumed}; the environments start fresh episodes")
+    print(f"resuming {run_path} {resumed}; {RESUMED_EPISODES}")
     if written_by != args.git_commit:
         print(
             f"warning: the checkpoint was written by commit {written_by}, this code is {args.git_commit}",
@@ -1052,6 +1071,12 @@ class RunOutputs:
         if checkpoint is None:
             table = "\n".join(f"|{k}|{v}|" for k, v in sorted(vars(args).items()))
             self.writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + table)
+        where = ", ".join(
+            f"{k} {getattr(args, k)}"
+            for k in ("cpu", "cpu_capability", "native_bf16", "device", "bf16")
+            if hasattr(args, k)
+        )
+        self.writer.add_text("platform", where, checkpoint["global_step"] + 1 if checkpoint else 0)  # this start's
         self.handlers = {sig: signal.signal(sig, self.request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
 
     def request_stop(self, signum, frame):

@@ -17,6 +17,7 @@ import io
 import os
 import pickle
 import pickletools
+import platform
 import random
 import signal
 import subprocess
@@ -43,6 +44,7 @@ AUG_KIND = "image"
 METHOD_AUG_DEFAULTS = {}  # every method augments with the augmentation's own parameters
 RETURN_WINDOW = 100  # episodes whose mean return each update prints
 RETURN_DECIMALS = 2
+RESUMED_EPISODES = "the episodes in progress go on"  # procgen saves each game's state (env_state)
 SEED_RANGE = "[0, 1073741824)"  # procgen seeds are C ints; the test levels add 10,000
 GAMES = "bigfish bossfight caveflyer chaser climber coinrun dodgeball fruitbot heist jumper leaper maze miner ninja"
 GAMES = (*GAMES.split(), "plunder", "starpilot")
@@ -225,6 +227,7 @@ def main(argv=None):
         torch.set_num_threads(args.num_threads)
     device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
     args.bae_chunk, args.update_chunk = chunk_sizes(args, device)
+    args.bf16 = native_bf16(device) if args.bf16 is None else args.bf16  # decision 4: each machine's fastest
     autocast = lambda: torch.autocast(device.type, dtype=torch.bfloat16, enabled=args.bf16)  # noqa: E731
     if args.bf16 and device.type == "cpu" and not cpu_has_native_bf16():
         print(
@@ -237,12 +240,17 @@ def main(argv=None):
     checkpoint, args.run_dir, args.run_name = resolve_run(args)
     run_path = writable_run_folder(args)
     args.git_commit = git_commit()  # logged with the hyperparameters: one code version per comparison
+    vars(args).update(machine(device))  # and the platform: a comparison whose runs changed CPU shows it
 
-    first_iteration = 1 if checkpoint is None else checkpoint["iteration"] + 1
-    # A resumed run starts fresh episodes: procgen can only be seeded when it is built.
-    envs = make_train_envs(args, args.seed + first_iteration - 1)
+    if checkpoint is not None and "episodes" not in checkpoint:
+        usage_error(
+            f"the checkpoint of update {checkpoint['iteration']} holds no environment states (written by commit "
+            f"{checkpoint['args'].get('git_commit')}, before they were saved): resume it with that commit's code"
+        )
+    print(f"precision: {'bf16' if args.bf16 else 'float32'} ({device.type}, native bf16: {native_bf16(device)})")
+    envs = make_train_envs(args, args.seed)  # a resumed run puts its saved episodes back (restore_episodes)
     reward_normalizer = envs.env  # ClipReward(NormalizeReward(...))
-    test_envs = make_test_envs(args, args.seed + 10_000 + first_iteration - 1)
+    test_envs = make_test_envs(args, args.seed + 10_000)
     if args.capture_video:
         make_render_env(args, args.seed).close()  # before training: one error line if videos cannot be made
     agent = Agent(envs.single_action_space.n).to(device, memory_format=torch.channels_last)
@@ -259,14 +267,12 @@ def main(argv=None):
     stateful = {"agent": agent, "optimizer": optimizer, "return_rms": reward_normalizer.return_rms}
     stateful["recent_returns"], generators = recent_returns, {"aug": aug_generator}
 
-    global_step = 0
+    first_iteration, global_step = 1, 0
     if checkpoint is not None:
         first_iteration, global_step = restore_state(checkpoint, stateful, generators, run_path, args)
     run = RunOutputs(args, run_path, checkpoint)
     start_time, start_step = time.time(), global_step
-    next_obs = torch.as_tensor(envs.reset()[0], device=device)
-    next_done_host = np.zeros(N, dtype=np.float32)
-    test_obs = torch.as_tensor(test_envs.reset()[0], device=device)
+    next_obs, next_done_host, test_obs = restore_episodes(checkpoint, envs, test_envs, device)
 
     try:
         for iteration in range(first_iteration, args.num_iterations + 1):
@@ -324,14 +330,26 @@ def main(argv=None):
                     break
             check_parameters(agent, iteration, run.last_checkpoint)
 
-            # Generalisation: the test levels, every --eval-every updates and after the last.
-            if iteration % args.eval_every == 0 or iteration == args.num_iterations:
+            # Generalisation: the test levels, every --eval-every updates and after the last. The checkpoint keeps
+            # the test episodes from before that extra evaluation: a run continued past it plays on as a longer run.
+            scheduled = iteration % args.eval_every == 0
+            test_episodes = env_state(test_envs) if iteration == args.num_iterations and not scheduled else None
+            if scheduled or iteration == args.num_iterations:
                 test_obs = evaluate_test_levels(agent, test_envs, test_obs, args, run.writer, global_step, autocast)
 
             sps = int((global_step - start_step) / (time.time() - start_time))
             scalars = update_scalars(lr, sps, stats, clipfracs, value_sets[0, :-1], returns, bae_stats)
+            scalars["charts/bf16"] = float(args.bf16)  # the precision of this update (a resume may change it)
             video = lambda: video_episode(agent, args, iteration, autocast)  # noqa: E731
-            state = lambda: checkpoint_state(args, iteration, global_step, stateful, generators)  # noqa: E731
+
+            def state():  # a checkpoint's: the training state and the episodes in progress
+                games = {
+                    "train": env_state(envs),
+                    "test": test_episodes or env_state(test_envs),
+                    "done": next_done_host,
+                }
+                return checkpoint_state(args, iteration, global_step, stateful, generators) | {"episodes": games}
+
             if run.end_update(iteration, global_step, scalars, recent_returns, video, state):
                 break
     finally:
@@ -462,7 +480,13 @@ def build_parser():
             ("--eval-every", COUNT, 4, "evaluate on the test environments every N updates"),
             ("--eval-steps", COUNT, 256, "steps per test environment per evaluation"),
             ("--eval-greedy", SWITCH, False, "test with the argmax action (scripts/evaluate.py's --greedy)"),
-            ("--bf16", SWITCH, False, "run the network under bfloat16 autocast (CPU and CUDA)"),
+            (
+                "--bf16",
+                SWITCH,
+                None,
+                "run the network under bfloat16 autocast (default: where the CPU or GPU runs bfloat16 natively, the "
+                "fastest there; float32 elsewhere; chosen again on --resume)",
+            ),
             ("--cuda", SWITCH, True, "use CUDA when available"),
             ("--torch-deterministic", SWITCH, True, "torch.backends.cudnn.deterministic"),
             ("--num-threads", COUNT, None, "torch CPU threads (default: torch's choice)"),
@@ -624,6 +648,44 @@ def cpu_has_native_bf16():
     return torch.ops.mkldnn._is_mkldnn_bf16_supported()
 
 
+def native_bf16(device):
+    """Whether device runs bfloat16 natively, where bf16 autocast is the faster precision (a GPU from Ampere on;
+    on a CPU, scripts/bench_procgen.py measures 2-2.25x with AMX and 0.1-0.25x where bf16 is emulated)."""
+    return torch.cuda.is_bf16_supported() if device.type == "cuda" else cpu_has_native_bf16()
+
+
+# The wrappers' state of the episodes in progress (gymnasium 1.x): RecordEpisodeStatistics' returns and lengths so
+# far, NormalizeReward's discounted returns; its running variance is the checkpoint's return_rms.
+EPISODE_ATTRIBUTES = ("episode_returns", "episode_lengths", "prev_dones", "episode_count", "accumulated_reward")
+
+
+def env_state(envs):
+    """The episodes in progress of a wrapped ProcgenVectorEnv: each game's state (procgen's get_state, about
+    31 KB each) and the wrappers' EPISODE_ATTRIBUTES, by wrapper."""
+    state, env = {}, envs
+    while isinstance(env, gym.vector.VectorWrapper):
+        state[type(env).__name__] = {a: np.copy(getattr(env, a)) for a in EPISODE_ATTRIBUTES if hasattr(env, a)}
+        env = env.env
+    return state | {"games": env.env.callmethod("get_state")}
+
+
+def restore_episodes(checkpoint, envs, test_envs, device):
+    """(training observations, their done flags, test observations) to start from: the new environments', or
+    the episodes a checkpoint saved (env_state) put back, so that a resumed run logs what the unbroken one does."""
+    saved, observations = checkpoint["episodes"] if checkpoint else {}, []
+    for name, vector_env in (("train", envs), ("test", test_envs)):
+        if saved:
+            vector_env.unwrapped.env.callmethod("set_state", saved[name]["games"])
+        observations.append(torch.as_tensor(vector_env.reset()[0], device=device))  # the games' current frames
+        env = vector_env
+        while saved and isinstance(env, gym.vector.VectorWrapper):  # after reset(), which zeroes them
+            for attribute, value in saved[name][type(env).__name__].items():
+                setattr(env, attribute, np.copy(value))
+            env = env.env
+    done = np.copy(saved["done"]) if saved else np.zeros(envs.num_envs, np.float32)
+    return observations[0], done, observations[1]
+
+
 class ProcgenRenderEnv(gym.Env):
     """One Procgen env on the training levels with 512x512 rgb_array frames, for videos. Procgen cannot be
     reset: an episode ends where procgen starts the next, so build one per episode."""
@@ -716,9 +778,10 @@ def record_episode(env, policy, path, seed, max_steps=None):
 # Arguments that may change when a run is resumed (where it writes, what it records, how fast the same update
 # runs); every other one must match.
 RESUMABLE_CHANGES = set(
-    "resume run_name run_dir checkpoint_every save_model cuda num_threads git_commit track wandb_project_name "
+    "resume run_name run_dir checkpoint_every save_model cuda num_threads git_commit cpu cpu_capability native_bf16 "
+    "device track wandb_project_name "
     "wandb_entity capture_video video_every video_max_steps".split()
-) | {"bae_chunk", "update_chunk"}  # this script's own
+) | {"bae_chunk", "update_chunk", "bf16"}  # this script's own
 # Besides tensors and plain containers, checkpoints and models hold numpy arrays and scalars (normalisation
 # statistics, numpy's RNG state). Loading allows these types and nothing else: a file that would run code is refused.
 NUMPY_TYPES = [
@@ -726,12 +789,27 @@ NUMPY_TYPES = [
     np.core.multiarray.scalar,
     np.ndarray,
     np.dtype,
-    *(type(np.dtype(t)) for t in (np.float64, np.float32, np.uint32, np.int64)),
+    *(type(np.dtype(t)) for t in (np.float64, np.float32, np.uint32, np.int64, np.bool_)),
 ]
 
 
 class CheckpointError(Exception):
     pass
+
+
+def machine(device):
+    """The platform a run (or its resumed part) runs on: the CPU's model name, the instruction set torch
+    dispatches to, whether oneDNN runs bfloat16 natively, and the torch device."""
+    cpu = None
+    with contextlib.suppress(OSError):
+        with open("/proc/cpuinfo") as f:
+            cpu = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), None)
+    return {
+        "cpu": cpu or platform.processor() or platform.machine(),
+        "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        "native_bf16": torch.ops.mkldnn._is_mkldnn_bf16_supported(),
+        "device": str(device),
+    }
 
 
 def git_commit():
@@ -936,7 +1014,7 @@ def restore_state(checkpoint, stateful, generators, run_path, args):
         f"after update {checkpoint['iteration']} (step {checkpoint['global_step']})",
         checkpoint["args"].get("git_commit"),
     )
-    print(f"resuming {run_path} {resumed}; the environments start fresh episodes")
+    print(f"resuming {run_path} {resumed}; {RESUMED_EPISODES}")
     if written_by != args.git_commit:
         print(
             f"warning: the checkpoint was written by commit {written_by}, this code is {args.git_commit}",
@@ -1015,6 +1093,12 @@ class RunOutputs:
         if checkpoint is None:
             table = "\n".join(f"|{k}|{v}|" for k, v in sorted(vars(args).items()))
             self.writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + table)
+        where = ", ".join(
+            f"{k} {getattr(args, k)}"
+            for k in ("cpu", "cpu_capability", "native_bf16", "device", "bf16")
+            if hasattr(args, k)
+        )
+        self.writer.add_text("platform", where, checkpoint["global_step"] + 1 if checkpoint else 0)  # this start's
         self.handlers = {sig: signal.signal(sig, self.request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
 
     def request_stop(self, signum, frame):

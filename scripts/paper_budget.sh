@@ -18,6 +18,9 @@
 #      then every run continued to 1M, 1.5M and 2M; each round's final models kept as model_<steps>.pt
 #  12  Cartpole Three Poles and HalfCheetah, seed 1, the default BAE again (bae-diag): on the study's code it
 #      logs the charts/bae_* diagnostics over 2M steps, the default's dose beside the variants'
+#  13  Procgen starpilot, gae and bae, seed pairs 1-5 to 999,424 steps (61 updates) on --code, each run in the
+#      machine's fastest precision (the script's default), a checkpoint after every update; the two lanes
+#      take the two runs of a seed side by side
 # bae-authors is --method bae --bae-value-target original --aug-low 0.6 --aug-high 1.2. The variants of
 # blocks 9-10 span how far BAE moves the advantages from GAE's (charts/bae_advantage_distance):
 # bae-m4 --bae-num-augs 4; bae-wide --aug-low 0.2 --aug-high 1.8 (scaling with mean 1); bae-noise
@@ -43,7 +46,7 @@ while [ $# -gt 0 ]; do
 done
 [ $# -ge 1 ] || { usage >&2; exit 2; }
 run_dir=$1; shift
-all_blocks=(1 2 3 4 5 6 7 8 9 10 11 12)
+all_blocks=(1 2 3 4 5 6 7 8 9 10 11 12 13)
 blocks=("$@"); [ ${#blocks[@]} -gt 0 ] || blocks=("${all_blocks[@]}")
 for block in "${blocks[@]}"; do  # all checked before any runs
   known=0; for b in "${all_blocks[@]}"; do [ "$block" = "$b" ] && known=1; done
@@ -81,7 +84,8 @@ keep_round() {  # block 11: wait until each of its runs has reached $1 steps, th
 lane() {  # every block in order, one run at a time
   for block in "${blocks[@]}"; do
     case "$block" in
-      1) "$sweep" paper-procgen --envs starpilot --methods gae,bae --seeds 1 --total-timesteps 1000000 "${common[@]}" ;;
+      1) "$sweep" paper-procgen --envs starpilot --methods gae,bae --seeds 1 --total-timesteps 1000000 "${common[@]}" \
+           -- --bf16 ;;
       2) "$sweep" "${cheetah[@]}" --seeds 1-5 "${authors[@]}" ;;
       3) "$sweep" "${cheetah[@]}" --methods gae,bae --seeds 6-10 "${frozen[@]}" -- --save-model
          "$sweep" "${quadruped[@]}" --methods gae,bae --seeds 6-10 "${frozen[@]}" -- --save-model ;;
@@ -102,6 +106,8 @@ lane() {  # every block in order, one run at a time
           done ;;
       12) "$sweep" "${cartpole[@]}" --methods bae --seeds 1 --label diag "${frozen[@]}" -- --save-model
           "$sweep" "${cheetah[@]}" --methods bae --seeds 1 --label diag "${frozen[@]}" -- --save-model ;;
+      13) "$sweep" paper-procgen --envs starpilot --methods gae,bae --seeds 1-5 --code "$code" \
+            --total-timesteps 1000000 "${common[@]}" -- --save-model --checkpoint-every 1 ;;
     esac
   done
 }

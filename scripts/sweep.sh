@@ -81,7 +81,7 @@ code=$(cd "$code" && pwd)
 
 case "$preset" in
   paper-procgen) script=ppo_procgen_bae.py; envs=(starpilot miner); default_seeds=3; default_total=25000000
-                 preset_flags=(--bf16) ;;
+                 preset_flags=() ;;  # the script picks the machine's fastest precision
   paper-dmc) script=ppo_continuous_bae.py; envs=(dm_control/quadruped-run-v0 dm_control/cartpole-three_poles-v0)
              default_seeds=10; default_total=2000000; preset_flags=() ;;
   paper-pybullet) script=ppo_continuous_bae.py; envs=(MinitaurBulletEnv-v0 HalfCheetahBulletEnv-v0)

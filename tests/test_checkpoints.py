@@ -175,7 +175,7 @@ def test_a_run_resumed_mid_way_continues_from_what_the_checkpoint_and_the_uninte
     """Killed after the checkpoint of update 2 of 4 and resumed: the state the resumed run continues from
     (parameters, every optimiser moment and step count, the normalisation statistics, every RNG state, the
     recent returns) is the checkpoint's and the uninterrupted run's at update 2, and the learning rate and the
-    steps of updates 3 and 4 are the uninterrupted run's. Only the episodes differ: they start afresh."""
+    steps of updates 3 and 4 are the uninterrupted run's. The continuous script's episodes start afresh."""
     batch = 64 if module is ppo_continuous_bae else 128
     common = [*flags, "--total-timesteps", str(4 * batch), "--checkpoint-every", "2", "--seed", "4"]
     module.main([*common, "--run-dir", str(tmp_path / "whole"), "--run-name", "run"])
@@ -189,8 +189,9 @@ def test_a_run_resumed_mid_way_continues_from_what_the_checkpoint_and_the_uninte
     whole = module.load_checkpoint(str(tmp_path / "whole" / "run" / "checkpoints" / "update_000002.pt"))
     state = resumed[str(tmp_path / "killed")]  # as restored, before the run goes on
     assert state["iteration"] == 2 and state["global_step"] == 2 * batch
-    assert_same(state, {k: v for k, v in checkpoint.items() if k != "args"})
-    assert_same(state, {k: v for k, v in whole.items() if k != "args"})
+    saved = ("args", "episodes")  # Procgen's episodes in progress: the test of a resumed Procgen run's logs below
+    assert_same(state, {k: v for k, v in checkpoint.items() if k not in saved})
+    assert_same(state, {k: v for k, v in whole.items() if k not in saved})
     logged = {name: read_scalars(str(tmp_path / name / "run")) for name in ("whole", "killed")}
     for tag in ("charts/learning_rate", "losses/value_loss"):
         assert (
@@ -234,6 +235,46 @@ def test_a_finished_run_continued_to_a_larger_budget_is_the_run_started_with_it(
     for tag in sorted(logged["short"].keys() - {"charts/SPS"}):
         assert logged["short"][tag] == logged["long"][tag], tag
     assert [s for s, _ in logged["short"]["losses/value_loss"]] == [u * batch for u in range(1, 5)]
+
+
+PROCGEN_EPISODES = [*PROCGEN_TINY[:-6], "--num-eval-envs", "4", "--eval-steps", "128", "--eval-every", "2"]
+PROCGEN_EPISODES += ["--seed", "6", "--no-bf16"]
+
+
+@pytest.mark.parametrize("method", ["gae", "bae"])
+def test_a_procgen_run_stopped_and_resumed_logs_what_the_unbroken_run_logs(tmp_path, monkeypatch, method):
+    """Procgen's games, the wrappers' episode returns and lengths, the reward normaliser's discounted returns and
+    the last done flags are in the checkpoint: a run killed after update 2 of 4 and resumed, and a run to 2
+    updates continued to 4, log every scalar of the unbroken 4-update run but SPS, test levels included. A run
+    to 3 continued to 4 also does, but for the test episodes of its extra evaluation after update 3 (3 is no
+    multiple of --eval-every 2): the checkpoint holds the test games from before it."""
+    common, batch = [*PROCGEN_EPISODES, "--method", method, "--run-name", "run", "--checkpoint-every", "1"], 128
+
+    def run(name, updates, *flags):
+        ppo_procgen_bae.main(
+            [*common, "--run-dir", str(tmp_path / name), "--total-timesteps", str(updates * batch), *flags]
+        )
+
+    run("whole", 4)
+    run_killed_after_checkpoint(
+        ppo_procgen_bae, monkeypatch, [*common, "--run-dir", str(tmp_path / "killed"), "--total-timesteps", "512"], 2
+    )
+    run("killed", 4, "--resume", "auto")
+    for updates in (2, 3):
+        run(f"short{updates}", updates)
+        run(f"short{updates}", 4, "--resume", "auto")
+    logged = {name: read_scalars(str(tmp_path / name / "run")) for name in ("whole", "killed", "short2", "short3")}
+    whole = {tag: events for tag, events in logged["whole"].items() if tag != "charts/SPS"}
+    for tag in ("charts/episodic_return", "charts/test_episodic_return"):  # episodes ended after the resume
+        assert [step for step, _ in whole[tag] if step > 2 * batch], tag
+    assert whole["charts/bf16"] == [(u * batch, 0.0) for u in range(1, 5)]
+    assert {tag: logged["killed"][tag] for tag in whole} == whole
+    assert {tag: logged["short2"][tag] for tag in whole} == whole
+    extra = {
+        tag: [e for e in logged["short3"][tag] if not (tag.startswith("charts/test_") and e[0] == 3 * batch)]
+        for tag in whole
+    }
+    assert extra == whole
 
 
 def test_a_larger_budget_with_anneal_lr_or_a_smaller_one_is_refused(tmp_path):

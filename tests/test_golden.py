@@ -69,6 +69,7 @@ CONFIGS = {  # 2 updates each; Cartpole's first episode ends at step 1000
             "1",
             "--eval-steps",
             "32",
+            "--no-bf16",  # the record's precision, whatever the CPU's fastest
         ],
     ),
 }

@@ -191,6 +191,29 @@ def test_bad_input_one_error_line_exit_2_before_any_env(flags, message, monkeypa
     assert len(err) == 1 and message in err[0], err
 
 
+@pytest.mark.slow
+def test_the_default_precision_is_the_machines_fastest_logged_per_update_and_chosen_again_on_resume(
+    tmp_path, monkeypatch
+):
+    """Without --bf16 / --no-bf16 a run takes bf16 where the CPU runs it natively and float32 elsewhere, at every
+    start and resume: charts/bf16 says which each update ran in, and every start logs its platform."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    monkeypatch.setattr(ppo_procgen_bae.torch.cuda, "is_available", lambda: False)
+    flags = [*TINY[:-8], "--num-eval-envs", "2", "--eval-steps", "8", "--run-dir", str(tmp_path), "--run-name", "run"]
+    for native, updates in ((False, 2), (True, 4)):
+        monkeypatch.setattr(ppo_procgen_bae, "cpu_has_native_bf16", lambda: native)
+        resume = ["--resume", "auto"] if native else []
+        ppo_procgen_bae.main([*flags, "--total-timesteps", str(128 * updates), "--checkpoint-every", "1", *resume])
+    assert read_scalars(str(tmp_path / "run"))["charts/bf16"] == [(128, 0.0), (256, 0.0), (384, 1.0), (512, 1.0)]
+    events = EventAccumulator(str(tmp_path / "run"), size_guidance={"tensors": 0})
+    events.Reload()
+    starts = [(e.step, e.tensor_proto.string_val[0].decode()) for e in events.Tensors("platform/text_summary")]
+    assert [step for step, _ in starts] == [0, 257]
+    assert starts[0][1].endswith("device cpu, bf16 False") and starts[1][1].endswith("device cpu, bf16 True")
+    assert starts[0][1].startswith("cpu ") and "cpu_capability " in starts[0][1]
+
+
 @pytest.mark.parametrize("native", [False, True])
 def test_bf16_on_a_cpu_without_native_bf16_warns_once(native, monkeypatch, capsys):
     monkeypatch.setattr(ppo_procgen_bae, "cpu_has_native_bf16", lambda: native)

@@ -562,7 +562,7 @@ def test_paper_budget_blocks_run_in_order_on_the_frozen_code_and_unknown_blocks_
             .stdout.strip()
             .splitlines()
         )
-        == 152
+        == 162
     )
     (frozen / "ppo_procgen_bae.py").write_text(METHODS_LINE)
     block_11 = subprocess.run(
@@ -574,7 +574,7 @@ def test_paper_budget_blocks_run_in_order_on_the_frozen_code_and_unknown_blocks_
     assert [line.split("--run-name ")[1].split()[0] for line in block_11] == runs * 4
     for i, line in enumerate(block_11):  # rounds of 0.5M steps, float32 (the last precision flag wins), on --code
         assert f"{frozen}/ppo_procgen_bae.py" in line and f"--total-timesteps {500000 * (1 + i // 10)} " in line
-        assert line.rstrip().endswith("--bf16 --no-bf16 --save-model") and "--num-threads 1 " in line
+        assert line.rstrip().endswith(" --no-bf16 --save-model") and "--num-threads 1 " in line
     empty = tmp_path / "empty"
     block_12 = subprocess.run(
         ["bash", script, "--dry-run", "--no-check", "--code", str(frozen), str(tmp_path), "12"],
@@ -586,8 +586,17 @@ def test_paper_budget_blocks_run_in_order_on_the_frozen_code_and_unknown_blocks_
         f"{cheetah}__bae-diag__1",
     ]
     assert all(line.rstrip().endswith("--save-model") and "--method bae " in line for line in block_12)
-    refused = subprocess.run(["bash", script, str(empty), "1", "13"], capture_output=True, text=True)
-    assert refused.returncode == 2 and "unknown block '13'" in refused.stderr and not empty.exists()
+    block_13 = subprocess.run(
+        ["bash", script, "--dry-run", "--no-check", "--code", str(frozen), str(tmp_path), "13"],
+        capture_output=True,
+        text=True,
+    ).stdout.splitlines()
+    assert [line.split("--run-name ")[1].split()[0] for line in block_13] == runs  # seed pairs, in seed order
+    for line in block_13:  # to 1M steps on --code, the script's precision, a checkpoint every update
+        assert f"{frozen}/ppo_procgen_bae.py" in line and "--total-timesteps 1000000 " in line and "bf16" not in line
+        assert line.rstrip().endswith("--save-model --checkpoint-every 1") and "--num-threads 1 " in line
+    refused = subprocess.run(["bash", script, str(empty), "1", "14"], capture_output=True, text=True)
+    assert refused.returncode == 2 and "unknown block '14'" in refused.stderr and not empty.exists()
 
 
 def test_paper_budget_lanes_run_every_run_once_two_at_a_time_without_waiting_at_a_block_end(tmp_path):

@@ -19,6 +19,7 @@ MUST_DIFFER = {
     "METHOD_AUG_DEFAULTS": "the paper's BAE range for amplitude_scale; Procgen's methods share cutout_color's own",
     "RETURN_WINDOW": "CleanRL's windows: 20 episodes of continuous control, 100 of Procgen's short ones",
     "RETURN_DECIMALS": "continuous returns are in the hundreds, Procgen's in units",
+    "RESUMED_EPISODES": "a simulator's state cannot be saved through gymnasium; procgen saves each game's",
     "SEED_RANGE": "procgen's seeds are C ints, numpy's below 2**32",
     "RESUMABLE_CHANGES": "each script's own flags of how the same update runs (the test below)",
     "build_parser": "each script's flags and the paper's per-task defaults (the shared flags: the test below)",
@@ -53,7 +54,7 @@ SOURCES = [definitions(module) for module in TWINS]
 BOTH = set(SOURCES[0]) & set(SOURCES[1])
 SHARED = sorted(BOTH - set(MUST_DIFFER))
 # Resumable arguments only one script has.
-OWN_RESUMABLE = {ppo_continuous_bae: {"compile"}, ppo_procgen_bae: {"bae_chunk", "update_chunk"}}
+OWN_RESUMABLE = {ppo_continuous_bae: {"compile"}, ppo_procgen_bae: {"bae_chunk", "update_chunk", "bf16"}}
 
 
 def test_the_twins_share_most_of_their_plumbing():
