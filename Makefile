@@ -4,7 +4,7 @@ VENV ?= .venv
 PYTHON ?= python3
 PY := $(VENV)/bin/python
 
-.PHONY: setup train test test-fast test-slurm lint bench clean
+.PHONY: setup train test test-fast test-random test-slurm lint bench clean
 
 $(VENV)/.installed: requirements.txt
 	$(PYTHON) -m venv $(VENV)
@@ -28,6 +28,13 @@ test: setup lint
 # The tests without the end-to-end runs (marked slow: training, the sweep tool, the committed tables).
 test-fast: setup lint
 	$(PY) -m pytest -q -n $(PYTEST_WORKERS) -m "not slow" tests
+
+# The fast tests shuffled across all files (pytest-random-order), so that none passes only after the tests that ran before it; the
+# seed is printed, and RANDOM_ORDER_SEED=<it> repeats the order.
+RANDOM_ORDER_SEED ?= $(shell date +%s)
+test-random: setup
+	$(PY) -m pytest -q -n $(PYTEST_WORKERS) -m "not slow" -p random_order \
+	  --random-order-bucket=global --random-order-seed=$(RANDOM_ORDER_SEED) tests
 
 lint: setup
 	$(VENV)/bin/ruff check .

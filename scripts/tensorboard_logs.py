@@ -4,7 +4,8 @@ training scripts' methods.
 The event files are read directly, record by record, instead of through TensorBoard's EventAccumulator,
 whose pure-Python record reader and checksums make it several times slower on a sweep's logs
 (scripts/bench_plot.py --reading). The values and the purge of a resumed run are the same as its:
-tests/test_sweep_and_plot.py compares the two.
+tests/test_sweep_and_plot.py compares the two. Every script of the project that reads event files (plot.py,
+bae_diagnostics.py, published_ppo.py, the benchmarks and the tests) reads them through read_scalars.
 """
 
 import ast
@@ -52,8 +53,11 @@ def read_scalars(run_path, wall_time=False, tags=None):
     A resumed run's events logged after its checkpoint are dropped: the scripts open their writer with
     purge_step, which writes a SessionLog START event at that step, and, as TensorBoard does for event
     files of version 2, every event seen before it with a step at or past that step is dropped. The files are
-    read in the order their writers opened them (opened_at): TensorBoard sorts their names as text, which puts
-    a second writer of the same second and process first once its counter has one more digit (".11", ".9")."""
+    read in the order their writers opened them (opened_at), whatever their names: TensorBoard sorts the names
+    (events.out.tfevents.<time>.<host>.<pid>.<counter>) as text, which puts a later writer of the same second and
+    process first once its counter has one more digit (".10" before ".9"). The training scripts make one writer
+    per process, and each start or resume of a run is a new process, so a run's names also sort in the order
+    of writing; the reader does not depend on it (tests/test_plot_statistics.py names files against it)."""
     names = [n for n in os.listdir(run_path) if "tfevents" in n and os.path.isfile(os.path.join(run_path, n))]
     names.sort(key=lambda name: (opened_at(os.path.join(run_path, name)), name))
     scalars = {}

@@ -84,21 +84,47 @@ def accumulator_scalars(run_path):
     }
 
 
-def test_the_reader_equals_tensorboards_on_a_run_resumed_twice(tmp_path):
-    run = tmp_path / "run"
-    for purge_step, last in ((None, 10), (6, 12), (9, 15)):  # stopped at 10, resumed from 6; at 12, from 9
+def write_run_resumed_twice(run, counters):
+    """A run stopped at step 10 and resumed from 6, stopped at 12 and resumed from 9, in three event files written
+    in that order, each then named with the writer counter of `counters` (TensorBoard's name:
+    events.out.tfevents.<time>.<host>.<pid>.<counter><suffix>): the names, not how many writers this process
+    made before, decide how they sort. The last file ends in a record cut short by a killed writer."""
+    for counter, (purge_step, last) in zip(counters, ((None, 10), (6, 12), (9, 15))):
         writer = SummaryWriter(str(run), purge_step=purge_step, filename_suffix=f".{purge_step}")
         for step in range(purge_step or 1, last + 1):
             writer.add_scalar("a", step * 1.5, step)
             if step % 2 == 0:
                 writer.add_scalar("b", -step, step)
         writer.close()
-    with open(next(run.glob("*.9")), "ab") as f:
-        f.write(b"\x10\x00\x00")  # a record cut short by a killed writer
-    ours = read_scalars(str(run), wall_time=True)
-    assert ours == accumulator_scalars(run)
-    assert [step for step, *_ in ours["a"]] == list(range(1, 16))
-    assert read_scalars(str(run), tags={"b"}) == {"b": [(step, -step) for step in range(2, 16, 2)]}
+        [written] = run.glob(f"*.{purge_step}")
+        written.rename(run / f"events.out.tfevents.1700000000.host.42.{counter}.{purge_step}.named")
+    with open(next(run.glob("*.9.named")), "ab") as f:
+        f.write(b"\x10\x00\x00")
+
+
+RESUMED_TWICE = {"a": [(step, step * 1.5) for step in range(1, 16)], "b": [(step, -step) for step in range(2, 16, 2)]}
+
+
+def test_the_reader_equals_tensorboards_on_a_run_resumed_twice(tmp_path):
+    write_run_resumed_twice(tmp_path, (0, 1, 2))  # names in the order the files were written
+    ours = read_scalars(str(tmp_path), wall_time=True)
+    assert ours == accumulator_scalars(tmp_path)
+    assert {tag: [(step, value) for step, value, _ in events] for tag, events in ours.items()} == RESUMED_TWICE
+    assert read_scalars(str(tmp_path), tags={"b"}) == {"b": RESUMED_TWICE["b"]}
+
+
+def test_the_reader_orders_event_files_by_when_they_were_opened_not_by_name(tmp_path):
+    """Counters 9, 10, 11 sort as text against the order of writing (".10", ".11", ".9"), as they do for a
+    process that made nine writers before: TensorBoard's EventAccumulator, which reads files in name order,
+    then applies the second purge first and keeps steps the first file logged after it; the reader orders
+    them by the wall time of each file's first event and reads the run as it was written."""
+    write_run_resumed_twice(tmp_path, (9, 10, 11))
+    assert sorted(path.name for path in tmp_path.iterdir())[-1].endswith(".9.None.named")  # first written, last by name
+    assert read_scalars(str(tmp_path)) == RESUMED_TWICE
+    by_name = {
+        tag: [(step, value) for step, value, _ in events] for tag, events in accumulator_scalars(tmp_path).items()
+    }
+    assert by_name != RESUMED_TWICE
 
 
 def test_the_reader_equals_tensorboards_on_committed_runs():

@@ -736,6 +736,47 @@ def test_collect_runs_copies_the_event_files_and_logs_of_finished_runs_only(tmp_
     assert refused.returncode == 2 and "no sweep logs" in refused.stderr
 
 
+def test_collect_runs_keeps_the_newest_checkpoint_of_unfinished_runs_and_restores_a_lost_run_folder(tmp_path):
+    """A sweep's state survives a machine laid anew: --unfinished keeps each unfinished run's newest checkpoint
+    (and only it) beside its logs; --restore puts the runs back so the sweep skips the finished ones and
+    resumes the others; a run finished since loses its kept checkpoint."""
+    run_dir, dest, again = tmp_path / "runs", tmp_path / "dest", tmp_path / "again"
+    (run_dir / "logs").mkdir(parents=True)
+    for name, updates in (("env__gae__1", (9, 10)), ("env__bae__1", (99, 100))):
+        (run_dir / name / "checkpoints").mkdir(parents=True)
+        (run_dir / name / "events.out.tfevents.1.host").write_text(f"events of {name}")
+        (run_dir / "logs" / f"{name}.log").write_text(f"stdout of {name}")
+        for update in updates:
+            (run_dir / name / "checkpoints" / f"update_{update:06d}.pt").write_text(f"update {update}")
+    (run_dir / "env__gae__1" / "model.pt").write_text("final model")
+    (run_dir / "logs" / "env__gae__1.done").write_text("1000000\n")
+    script = os.path.join(ROOT, "scripts", "collect_runs.sh")
+    result = subprocess.run(["bash", script, "--unfinished", str(run_dir), str(dest)], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    assert sorted(result.stdout.splitlines()) == ["env__bae__1 (unfinished: update_000100.pt)", "env__gae__1"]
+    assert sorted(os.listdir(dest / "env__bae__1")) == ["checkpoints", "events.out.tfevents.1.host", "train.log"]
+    assert os.listdir(dest / "env__bae__1" / "checkpoints") == ["update_000100.pt"]
+    assert sorted(os.listdir(dest / "env__gae__1")) == ["events.out.tfevents.1.host", "model.pt", "train.log"]
+
+    restored = subprocess.run(["bash", script, "--restore", str(dest), str(again)], capture_output=True, text=True)
+    assert restored.returncode == 0, restored.stderr
+    assert sorted(restored.stdout.splitlines()) == [
+        "restored env__bae__1 (resumes from update_000100.pt)",
+        "restored env__gae__1 (finished)",
+    ]
+    assert sorted(os.listdir(again / "logs")) == ["env__bae__1.log", "env__gae__1.done", "env__gae__1.log"]
+    assert (again / "logs" / "env__bae__1.log").read_text() == "stdout of env__bae__1"
+    assert (again / "env__bae__1" / "checkpoints" / "update_000100.pt").read_text() == "update 100"
+    assert sorted(os.listdir(again / "env__bae__1")) == ["checkpoints", "events.out.tfevents.1.host"]
+    kept = subprocess.run(["bash", script, "--restore", str(dest), str(again)], capture_output=True, text=True)
+    assert kept.stdout.count("kept    ") == 2  # a run folder already there is never overwritten
+
+    (run_dir / "logs" / "env__bae__1.done").write_text("1000000\n")  # it finishes: its kept checkpoint goes
+    (run_dir / "env__bae__1" / "model.pt").write_text("final model")
+    subprocess.run(["bash", script, "--unfinished", str(run_dir), str(dest)], check=True, capture_output=True)
+    assert sorted(os.listdir(dest / "env__bae__1")) == ["events.out.tfevents.1.host", "model.pt", "train.log"]
+
+
 def test_results_md_quotes_the_committed_per_task_table():
     """docs/RESULTS.md's per-task table at 2M steps is comparison.md's first table, row for row."""
     with open(os.path.join(ROOT, "docs", "results", "2M", "comparison.md")) as f:
