@@ -1,6 +1,7 @@
 """The paper's claims on its continuous tasks and on Procgen, each checked against a sweep's runs.
 
-    python scripts/paper_claims.py RESULTS_DIR [--margin 10] [--min-seeds 4] [--reps 2000] [--variants M ...]
+    python scripts/paper_claims.py RESULTS_DIR [--margin 10] [--min-seeds 4] [--reps 2000] [--draws 20]
+                                   [--variants M ...]
 
 Reads RESULTS_DIR/seeds.csv (written by scripts/plot.py: each seed's final and whole-run mean train return, the
 same of its test return where logged (Procgen's test levels), and its mean value and policy loss) and writes
@@ -17,6 +18,14 @@ estimators), and a verdict:
 - "X matches Y": reproduced if the difference's interval lies inside +-margin %; not reproduced if P's interval
   is clear of 0.5; undecided otherwise.
 
+Each row also gives the exact two-sided permutation p of the difference of the seeds' means (every split of the
+pooled seeds into groups of X's and Y's sizes; no bootstrap, no draw), a check beside the verdict that is not
+corrected for the number of claims.
+
+A verdict must hold across --draws bootstraps of other seeds (the intervals reported are seed 0's): one whose
+interval end lies so near a decision boundary (0.5, 0 or the margin) that the verdict changes from one draw to
+another is "edge", with the verdicts it took and in how many draws, so that no verdict depends on the draw.
+
 A claim with no seeds of X or of Y on its task is marked "not run"; one with fewer than --min-seeds seeds of
 either, "too few seeds": at 3 seeds against 3 even a complete separation (every seed of X above every seed of
 Y, which the bootstrap reads as P = 1.00 [1.00, 1.00]) has a two-sided permutation p of 2 / C(6, 3) = 0.1, at 4
@@ -29,6 +38,7 @@ cannot give.
 
 import argparse
 import csv
+import itertools
 import os
 import sys
 
@@ -43,7 +53,7 @@ STARPILOT, MINER = "starpilot", "miner"
 RETURNS = {"final return": "final", "whole-run mean return": "whole_run_mean"}
 TEST_RETURNS = {"final test return": "test_final", "whole-run mean test return": "test_whole_run_mean"}
 LOSSES = {"value loss": "value_loss_mean", "policy loss": "policy_loss_mean"}
-VERDICTS = ("reproduced", "not reproduced", "undecided", "too few seeds", "not run")
+VERDICTS = ("reproduced", "not reproduced", "undecided", "edge", "too few seeds", "not run")
 
 # (the paper's claim, relation, X, Y, tasks, scores), from its sections on DeepMind Control, PyBullet and Procgen
 # and its abstract ("our method reduces the policy and the value loss better than GAE"; on Procgen "better sample
@@ -82,6 +92,18 @@ def verdict(relation, p_low, p_high, d_low, d_high, margin):
     raise ValueError(f"unknown relation {relation!r}")
 
 
+def permutation_p(x, y):
+    """The exact two-sided permutation p of mean(x) - mean(y): the share of the splits of the pooled values into
+    groups of len(x) and len(y) whose difference of means is at least as large in size as the observed one."""
+    pooled = np.concatenate([x, y])
+    splits = np.array(list(itertools.combinations(range(len(pooled)), len(x))))
+    in_x = np.zeros((len(splits), len(pooled)), bool)
+    in_x[np.arange(len(splits))[:, None], splits] = True
+    differences = (in_x @ pooled) / len(x) - (~in_x @ pooled) / len(y)
+    observed = abs(np.mean(x) - np.mean(y))
+    return float(np.mean(np.abs(differences) >= observed * (1 - 1e-12)))
+
+
 def read_seeds(path):
     """{(env, method): {column: [value of each seed that has one]}} of a seeds.csv (test returns: the seeds that
     logged test episodes)."""
@@ -101,7 +123,7 @@ def variant_claims(variants, tasks):
     return [(f"{m} beats {y.upper()}", "beats", m, y, tasks, RETURNS) for m in variants for y in ("gae", "bae")]
 
 
-def claim_rows(seeds, margin, min_seeds, reps, claims=CLAIMS):
+def claim_rows(seeds, margin, min_seeds, reps, claims=CLAIMS, draws=20):
     rows, present = [], {env for env, _ in seeds}
     for claim, relation, x, y, tasks, scores in claims:
         for task in (task for task in tasks if task in present):
@@ -113,12 +135,19 @@ def claim_rows(seeds, margin, min_seeds, reps, claims=CLAIMS):
                 if fewest < min_seeds:
                     rows.append({**row, "verdict": "too few seeds" if fewest else "not run"})
                     continue
-                p = bootstrap(probability_of_improvement, [xs, ys], reps)
                 scale = 100 / abs(iqm(ys))
-                d = bootstrap(lambda a, b: (iqm(a) - iqm(b)) * scale, [xs, ys], reps)
-                row.update(zip(["p", "p_ci_low", "p_ci_high"], p))
-                row.update(zip(["difference_pct", "difference_pct_ci_low", "difference_pct_ci_high"], d))
-                rows.append({**row, "verdict": verdict(relation, p[1], p[2], d[1], d[2], margin)})
+                taken = {}  # verdict: the draws (bootstrap seeds) that gave it
+                for seed in range(draws):
+                    p = bootstrap(probability_of_improvement, [xs, ys], reps, seed=seed)
+                    d = bootstrap(lambda a, b: (iqm(a) - iqm(b)) * scale, [xs, ys], reps, seed=seed)
+                    taken.setdefault(verdict(relation, p[1], p[2], d[1], d[2], margin), []).append(seed)
+                    if seed == 0:  # the intervals reported
+                        row.update(zip(["p", "p_ci_low", "p_ci_high"], p))
+                        row.update(zip(["difference_pct", "difference_pct_ci_low", "difference_pct_ci_high"], d))
+                row["permutation_p"] = permutation_p(xs[:, 0], ys[:, 0])
+                ranked = sorted(taken, key=lambda v: -len(taken[v]))
+                row["verdicts_across_draws"] = ", ".join(f"{v} {len(taken[v])}/{draws}" for v in ranked)
+                rows.append({**row, "verdict": ranked[0] if len(taken) == 1 else "edge"})
     return rows
 
 
@@ -128,27 +157,32 @@ def write_claims(rows, out, margin, min_seeds):
         rows,
         ["claim", "x", "relation", "y", "task", "score", "x_seeds", "y_seeds"]
         + [f"{key}{end}" for key in ("p", "difference_pct") for end in ("", "_ci_low", "_ci_high")]
-        + ["verdict"],
+        + ["permutation_p", "verdict", "verdicts_across_draws"],
     )
     lines = [
         f"The paper's claims, checked (scripts/paper_claims.py, margin {margin:g}%, a verdict from {min_seeds} seeds "
         "each): P(X > Y) and IQM(X) - IQM(Y) as a % of |IQM(Y)|, each with its 95% stratified-bootstrap CI; for a "
-        "loss, lower is better.",
+        "loss, lower is better; the exact two-sided permutation p of the difference of the seeds' means (not "
+        "corrected for the number of claims). A verdict that changes with the bootstrap's seed is 'edge', with the "
+        "verdicts it took across the draws.",
         "",
         "| claim | X | relation | Y | task | score | seeds X / Y | P(X > Y) [95% CI] | IQM(X) - IQM(Y) [95% CI] "
-        "| verdict |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| permutation p | verdict |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
-        p = difference = ""
+        p = difference = permutation = ""
         if "p" in r:
+            permutation = f"{r['permutation_p']:.3g}"
             p = f"{r['p']:.2f} [{r['p_ci_low']:.2f}, {r['p_ci_high']:.2f}]"
             difference = (
                 f"{r['difference_pct']:+.1f}% [{r['difference_pct_ci_low']:+.1f}%, {r['difference_pct_ci_high']:+.1f}%]"
             )
         lines.append(
             f"| {r['claim']} | {method_label(r['x'])} | {r['relation']} | {method_label(r['y'])} | {r['task']} | "
-            f"{r['score']} | {r['x_seeds']} / {r['y_seeds']} | {p} | {difference} | {r['verdict']} |"
+            f"{r['score']} | {r['x_seeds']} / {r['y_seeds']} | {p} | {difference} | {permutation} | {r['verdict']}"
+            + (f" ({r['verdicts_across_draws']})" if r["verdict"] == "edge" else "")
+            + " |"
         )
     with open(os.path.join(out, "claims.md"), "w") as f:
         f.write("\n".join(lines) + "\n")
@@ -163,6 +197,9 @@ def main():
     )
     p.add_argument("--reps", type=int, default=2000, help="bootstrap resamples for the confidence intervals")
     p.add_argument(
+        "--draws", type=int, default=20, help="bootstrap seeds a verdict must hold across, else it is 'edge'"
+    )
+    p.add_argument(
         "--variants",
         nargs="+",
         default=[],
@@ -175,6 +212,8 @@ def main():
         p.exit(2, f"paper_claims.py: error: no {path}: run scripts/plot.py on the runs first\n")
     if args.margin <= 0:
         p.exit(2, f"paper_claims.py: error: --margin must be positive, got {args.margin:g}\n")
+    if args.draws < 1:
+        p.exit(2, f"paper_claims.py: error: --draws must be at least 1, got {args.draws}\n")
     if args.min_seeds < 2:
         p.exit(2, f"paper_claims.py: error: --min-seeds must be at least 2, got {args.min_seeds}\n")
     seeds = read_seeds(path)
@@ -184,7 +223,8 @@ def main():
         known = ", ".join(methods)
         p.exit(2, f"paper_claims.py: error: --variants: no runs of {unknown[0]!r} in seeds.csv (it has {known})\n")
     tasks = sorted({env for env, _ in seeds})
-    rows = claim_rows(seeds, args.margin, args.min_seeds, args.reps, CLAIMS + variant_claims(args.variants, tasks))
+    claims = CLAIMS + variant_claims(args.variants, tasks)
+    rows = claim_rows(seeds, args.margin, args.min_seeds, args.reps, claims, args.draws)
     write_claims(rows, args.results_dir, args.margin, args.min_seeds)
     counts = {v: sum(r["verdict"] == v for r in rows) for v in VERDICTS}
     print(f"wrote claims.md and claims.csv to {args.results_dir}: " + ", ".join(f"{n} {v}" for v, n in counts.items()))

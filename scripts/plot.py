@@ -220,14 +220,14 @@ def probability_of_improvement(x, y):
     return ((xs > ys) + 0.5 * (xs == ys)).mean(axis=(-3, -2)).mean(-1)
 
 
-def bootstrap(statistic, samples, reps, size=0.95):
+def bootstrap(statistic, samples, reps, size=0.95, seed=0):
     """(point estimate, CI low, CI high) of statistic(*samples), each sample a [runs, tasks] array: rliable's
     stratified bootstrap (every sample resampled on its own, runs with replacement within each task) with
-    percentile intervals, all resamples drawn at once. Seeded per call, so an interval does not depend on what
-    else is computed. A sample of one run has no spread to resample: its interval is blank."""
+    percentile intervals, all resamples drawn at once. Seeded per call (seed), so an interval does not depend on
+    what else is computed. A sample of one run has no spread to resample: its interval is blank."""
     if min(len(s) for s in samples) < 2:
         return float(statistic(*samples)), "", ""
-    rng = np.random.default_rng(0)
+    rng = np.random.default_rng(seed)
     resampled = [s[rng.integers(len(s), size=(reps, *s.shape)), np.arange(s.shape[1])] for s in samples]
     low, high = np.percentile(statistic(*resampled), [50 * (1 - size), 50 * (1 + size)])
     return float(statistic(*samples)), float(low), float(high)

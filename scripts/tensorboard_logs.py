@@ -77,6 +77,21 @@ def read_scalars(run_path, wall_time=False, tags=None):
     return {tag: events for tag, events in scalars.items() if events}
 
 
+def read_texts(run_path, tag):
+    """[(step, text), ...] of the text summaries `tag` (SummaryWriter.add_text) under run_path, files in the order
+    read_scalars reads them; no purge applied (a text is logged once per start)."""
+    names = [n for n in os.listdir(run_path) if "tfevents" in n and os.path.isfile(os.path.join(run_path, n))]
+    names.sort(key=lambda name: (opened_at(os.path.join(run_path, name)), name))
+    texts = []
+    for name in names:
+        for record in event_records(os.path.join(run_path, name)):
+            event = event_pb2.Event.FromString(record)
+            for value in event.summary.value if event.WhichOneof("what") == "summary" else []:
+                if value.tag == f"{tag}/text_summary":
+                    texts.append((event.step, value.tensor.string_val[0].decode()))
+    return texts
+
+
 def training_methods():
     """The training scripts' METHODS (tests/test_twins.py keeps both the same), read from the source of
     ppo_continuous_bae.py: no torch to import for a figure or a --help."""

@@ -195,3 +195,40 @@ def test_committed_claims_regenerate_from_the_committed_seeds(tmp_path):
     assert result.returncode == 0, result.stderr
     with open(os.path.join(committed, "claims.csv")) as expected, open(tmp_path / "claims.csv") as regenerated:
         assert same_table(list(csv.DictReader(regenerated)), list(csv.DictReader(expected)))
+
+
+def test_the_permutation_p_counts_every_split_of_the_pooled_seeds():
+    from paper_claims import permutation_p
+
+    # Splits of {1, 2, 3, 4} into two pairs: only {3, 4} | {1, 2} and its mirror differ by 2 or more in size.
+    assert permutation_p([3.0, 4.0], [1.0, 2.0]) == pytest.approx(2 / 6)
+    assert permutation_p([1.0, 2.0, 3.0], [1.0, 2.0, 3.0]) == 1.0
+    # 5 seeds all above 10 others: only the observed split and its mirror are as extreme, 2 / C(15, 5).
+    assert permutation_p([10.0 + s for s in range(5)], [float(s) for s in range(10)]) == pytest.approx(2 / 3003)
+
+
+def test_a_verdict_that_changes_with_the_bootstraps_seed_is_edge(monkeypatch):
+    """Where the interval's end crosses the margin from one draw to the next, the verdict is 'edge', with the
+    verdicts it took and in how many draws; the intervals reported stay those of seed 0."""
+    import numpy as np
+    import paper_claims
+
+    def bootstrap(statistic, samples, reps, seed=0):  # P's interval undecided, the difference's end at the margin
+        return (
+            (0.4, 0.3, 0.9)
+            if len(samples) == 2 and statistic is paper_claims.probability_of_improvement
+            else (
+                -5.0,
+                -20.0,
+                10.5 if seed % 4 else 9.5,
+            )
+        )
+
+    monkeypatch.setattr(paper_claims, "bootstrap", bootstrap)
+    seeds = {("env", "x"): {"final": list(np.arange(5.0))}, ("env", "y"): {"final": list(np.arange(5.0))}}
+    claims = [("X beats Y", "beats", "x", "y", ["env"], {"final return": "final"})]
+    [row] = paper_claims.claim_rows(seeds, 10.0, 4, 100, claims, draws=8)
+    assert row["verdict"] == "edge" and row["verdicts_across_draws"] == "undecided 6/8, not reproduced 2/8"
+    assert row["difference_pct_ci_high"] == 9.5
+    [stable] = paper_claims.claim_rows(seeds, 10.0, 4, 100, claims, draws=1)
+    assert stable["verdict"] == "not reproduced" and stable["verdicts_across_draws"] == "not reproduced 1/1"

@@ -162,3 +162,30 @@ def test_bae_diagnostics_summarise_each_tag_over_the_whole_run_and_its_ends():
     )
     assert summary["distance_rms"] == pytest.approx(np.sqrt(np.mean(np.square(distance))))
     assert summary["value_error"] == pytest.approx(0.2)
+
+
+def test_platforms_lists_each_start_of_each_run_and_says_where_none_was_logged(tmp_path):
+    import subprocess
+    import sys
+
+    new, old = tmp_path / "runs" / "env__gae__1", tmp_path / "runs" / "env__bae__1"
+    writer = SummaryWriter(str(new))
+    writer.add_text("hyperparameters", "|param|value|\n|-|-|\n|git_commit|abc123|\n|seed|1|")
+    writer.add_text("platform", "cpu Xeon, cpu_capability AVX512, native_bf16 True, device cpu, bf16 True", 0)
+    writer.close()
+    writer = SummaryWriter(str(new), purge_step=65)  # resumed on another machine
+    writer.add_text("platform", "cpu AMD EPYC, cpu_capability AVX2, native_bf16 False, device cpu, bf16 False", 65)
+    writer.close()
+    writer = SummaryWriter(str(old))  # code from before the platform was logged
+    writer.add_scalar("losses/value_loss", 1.0, 64)
+    writer.close()
+    script = os.path.join(ROOT, "scripts", "platforms.py")
+    result = subprocess.run([sys.executable, script, str(tmp_path / "runs")], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.splitlines()[2:] == [
+        "| env__bae__1 | not logged |  | not logged |",
+        "| env__gae__1 | abc123 | 0 | cpu Xeon, cpu_capability AVX512, native_bf16 True, device cpu, bf16 True |",
+        "| env__gae__1 | abc123 | 65 | cpu AMD EPYC, cpu_capability AVX2, native_bf16 False, device cpu, bf16 False |",
+    ]
+    refused = subprocess.run([sys.executable, script, str(tmp_path / "nowhere")], capture_output=True, text=True)
+    assert refused.returncode == 2 and refused.stderr.strip().endswith("is not a folder")
