@@ -182,7 +182,7 @@ def names(kind):
 
 # The scripts' --aug-<parameter> flags: each parameter's interval where it is not [0, inf), and the pairs
 # (lower, upper) that must be ordered.
-PARAMETER_BOUNDS = {"p": "[0, 1]", "kernel_size": "[1, inf)"}
+PARAMETER_BOUNDS = {"p": "[0, 1]", "kernel_size": "[1, 64]"}  # kernels up to the 64 x 64 image
 ORDERED_PARAMETERS = (("low", "high"), ("box_min", "box_max"))
 
 
@@ -234,7 +234,7 @@ def parameter_flags(kind, method_defaults):
     for param, by_aug in by_param.items():
         text = ", ".join(f"{default} for {name}" for name, default in by_aug.items())
         text += "".join(f"; {method}: {own[param]}" for method, own in method_defaults.items() if param in own)
-        flags[param] = (next(iter(by_aug.values())), PARAMETER_BOUNDS.get(param, "[0, inf)"), text)
+        flags[param] = (next(iter(by_aug.values())), PARAMETER_BOUNDS.get(param, "[0, 1000]"), text)
     return flags
 
 

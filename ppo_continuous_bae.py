@@ -10,6 +10,7 @@ augmented batch) and ppo_loss (DrAC's regulariser); see README.md.
 import argparse
 import contextlib
 import difflib
+import errno
 import glob
 import hashlib
 import importlib
@@ -20,10 +21,12 @@ import pickle
 import pickletools
 import platform
 import random
+import re
 import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 import types
 import warnings
@@ -229,6 +232,10 @@ def minibatch_step(agent, adam_state, lr, batch, mb_inds, args):
 def compile_minibatch_step(device):
     """minibatch_step as one graph: on CUDA replayed as a CUDA graph, on a CPU with its kernels
     called from C++ rather than Python (cpp_wrapper)."""
+    if "TORCHINDUCTOR_CACHE_DIR" not in os.environ:  # inductor's cache is not keyed by the CPU dispatch it compiled for
+        user = re.sub(r"[^A-Za-z0-9_.-]", "_", os.environ.get("USER") or str(os.getuid()))
+        capability = torch.backends.cpu.get_cpu_capability()  # ATEN_CPU_CAPABILITY where set
+        os.environ["TORCHINDUCTOR_CACHE_DIR"] = os.path.join(tempfile.gettempdir(), f"torchinductor_{user}", capability)
     torch._dynamo.config.trace_autograd_ops = True  # torch.autograd.grad inside the graph
     if device.type == "cuda":
         return torch.compile(minibatch_step, mode="reduce-overhead")
@@ -259,9 +266,12 @@ def main(argv=None):
     aug_generator = torch.Generator(device=device).manual_seed(args.seed)
     augment = augmentations.make(args.aug, AUG_KIND, **augmentation_params(args))
     checkpoint, args.run_dir, args.run_name = resolve_run(args)
-    run_path = writable_run_folder(args)
+    run_path = writable_run_folder(args, checkpoint)
     args.git_commit = git_commit()  # logged with the hyperparameters: one code version per comparison
     vars(args).update(machine(device))  # and the platform: a comparison whose runs changed CPU shows it
+    if args.total_timesteps % args.batch_size:
+        steps = args.num_iterations * args.batch_size
+        print(f"--total-timesteps {args.total_timesteps} is not a whole number of rollouts: {steps} steps will run")
 
     envs = make_vector_env(args.env_id, args.num_envs, args.gamma)
     obs_dim = int(np.prod(envs.single_observation_space.shape))
@@ -400,8 +410,13 @@ class Number:
 
 
 SWITCH = argparse.BooleanOptionalAction
-COUNT, NON_NEGATIVE_INT = Number(int, "[1, inf)"), Number(int, "[0, inf)")
+# Every integer flag ends where the machine can still run it, so that no value accepted here overflows later.
+COUNT, NON_NEGATIVE_INT = Number(int, "[1, 1000000]"), Number(int, "[0, 1000000]")
+MANY, THREADS = Number(int, "[1, 4096]"), Number(int, "[1, 1024]")  # environments; torch threads
+TIMESTEPS = Number(int, "[1, 1000000000000]")
 POSITIVE, NON_NEGATIVE = Number(float, "(0, inf)"), Number(float, "[0, inf)")
+COEFFICIENT = Number(float, "[0, 1000]")  # a loss term's weight
+MAX_BATCH = 2**22  # steps per rollout, num-envs x num-steps
 # (flag, type: a Number, SWITCH for --x/--no-x, str, or a tuple of choices; default; help) of where a run writes
 # and what it records, both scripts'
 RUN_FLAGS = [
@@ -409,6 +424,7 @@ RUN_FLAGS = [
     ("--run-dir", str, "runs", "TensorBoard logs go to <run-dir>/<run name>"),
     ("--run-name", str, None, "run folder name (default: <env>__<exp-name>__<method>__<seed>__<unix time>)"),
     ("--resume", str, None, "a checkpoint path, or 'auto': the newest valid checkpoint of the same arguments"),
+    ("--replace-run", SWITCH, False, "a fresh start into a used run folder moves the old run aside first"),
     ("--save-model", SWITCH, False, "write the final model to <run>/model.pt (for scripts/evaluate.py)"),
     ("--capture-video", SWITCH, False, "record an episode to <run>/videos/ after update 1, every N and the last"),
     ("--video-every", COUNT, 200, "updates between videos (--capture-video)"),
@@ -431,8 +447,8 @@ def build_parser():
             ("--env-id", str, "dm_control/cartpole-three_poles-v0", f"gymnasium id: {envs}"),
             ("--method", METHODS, "bae", "advantage estimator / augmentation baseline"),
             ("--seed", Number(int, SEED_RANGE), 1, "seed of python, numpy, torch and the environments"),
-            ("--total-timesteps", COUNT, 2_000_000, "environment steps to train for"),
-            ("--num-envs", COUNT, 1, "parallel training environments"),
+            ("--total-timesteps", TIMESTEPS, 2_000_000, "environment steps to train for"),
+            ("--num-envs", MANY, 1, "parallel training environments"),
             ("--num-steps", COUNT, 2048, "steps per environment per rollout"),
             ("--num-minibatches", COUNT, 32, "minibatches per epoch"),
             ("--update-epochs", COUNT, 10, "epochs over each rollout"),
@@ -443,8 +459,8 @@ def build_parser():
             ("--norm-adv", SWITCH, True, "normalise advantages per minibatch"),
             ("--clip-coef", POSITIVE, 0.2, "PPO surrogate clipping"),
             ("--clip-vloss", SWITCH, True, "clip the value loss as PPO does"),
-            ("--ent-coef", NON_NEGATIVE, 0.0, "entropy bonus coefficient"),
-            ("--vf-coef", NON_NEGATIVE, 0.5, "value loss coefficient"),
+            ("--ent-coef", COEFFICIENT, 0.0, "entropy bonus coefficient"),
+            ("--vf-coef", COEFFICIENT, 0.5, "value loss coefficient"),
             ("--max-grad-norm", POSITIVE, 0.5, "gradient clipping norm"),
             ("--target-kl", POSITIVE, None, "stop the epochs early past this approximate KL"),
             (
@@ -454,7 +470,7 @@ def build_parser():
                 f"augmentation for bae/rad/drac: {', '.join(augmentations.names(AUG_KIND))}",
             ),
             *augmentation_flags(AUG_KIND, METHOD_AUG_DEFAULTS),
-            ("--bae-num-augs", COUNT, 1, "BAE: augmented copies M of the rollout (paper: 1)"),
+            ("--bae-num-augs", Number(int, "[1, 64]"), 1, "BAE: augmented copies M of the rollout (paper: 1)"),
             (
                 "--bae-value-target",
                 ("mean", "clean", "original"),
@@ -462,10 +478,10 @@ def build_parser():
                 "BAE value target: mean = A_BAE + mean_i V_i, clean = A_BAE + V_0, "
                 "original = A_GAE + mean_i V_i (the authors' code)",
             ),
-            ("--drac-coef", NON_NEGATIVE, 0.1, "DrAC: weight of the policy and value regularisers"),
+            ("--drac-coef", COEFFICIENT, 0.1, "DrAC: weight of the policy and value regularisers"),
             ("--cuda", SWITCH, False, "train on CUDA when available (the CPU is fast at this size; README: Devices)"),
             ("--torch-deterministic", SWITCH, True, "torch.backends.cudnn.deterministic"),
-            ("--num-threads", COUNT, 1, "torch CPU threads (1 suits a 64-64 MLP)"),
+            ("--num-threads", THREADS, 1, "torch CPU threads (1 suits a 64-64 MLP)"),
             ("--compile", SWITCH, True, "torch.compile the minibatch step (needs a C compiler on a CPU)"),
             ("--checkpoint-every", NON_NEGATIVE_INT, 50, "checkpoint every N updates (0: only on stop and at the end)"),
             *RUN_FLAGS,
@@ -503,8 +519,31 @@ def parse_args(argv=None):
         close = difflib.get_close_matches(args.env_id, list(gym.registry), n=3)
         p.error(f"unknown environment id '{args.env_id}'" + (f"; did you mean {' or '.join(close)}?" if close else ""))
     derive_sizes(p, args)
+    refuse_idle_flags(p, args, argv)
     resolve_augmentation(p, args, AUG_KIND, METHOD_AUG_DEFAULTS)
     return args
+
+
+# Flags that only some runs use: given to another, they would do nothing, and are refused.
+METHOD_FLAGS = {"bae": ("bae_num_augs", "bae_value_target", "bae_chunk"), "drac": ("drac_coef",)}
+VIDEO_FLAGS = ("video_every", "video_max_steps")
+
+
+def refuse_idle_flags(p, args, argv):
+    """One error line for a flag given (in argv) that this run would not use: a method's own flag with another
+    method, an augmentation flag with gae, a video flag without --capture-video."""
+    given = build_parser()
+    for action in given._actions:
+        action.default = argparse.SUPPRESS
+    given = vars(given.parse_args(argv))
+    flag = lambda name: f"--{name.replace('_', '-')}"  # noqa: E731
+    for method, names in METHOD_FLAGS.items():
+        for name in (n for n in names if n in given and args.method != method):
+            p.error(f"{flag(name)} is for --method {method}: it does nothing with --method {args.method}")
+    for name in (n for n in given if args.method == "gae" and (n == "aug" or n.startswith("aug_"))):
+        p.error(f"{flag(name)} does nothing with --method gae, which uses no augmentation")
+    for name in (n for n in VIDEO_FLAGS if n in given and not args.capture_video):
+        p.error(f"{flag(name)} does nothing without --capture-video")
 
 
 def derive_sizes(p, args):
@@ -517,8 +556,13 @@ def derive_sizes(p, args):
         )
     if args.total_timesteps < args.batch_size:
         p.error(f"--total-timesteps {args.total_timesteps} is less than one rollout ({args.batch_size} steps)")
+    if args.batch_size > MAX_BATCH:
+        p.error(f"a rollout of num-envs x num-steps = {args.batch_size} steps is more than {MAX_BATCH} can hold")
     args.minibatch_size = args.batch_size // args.num_minibatches
     args.num_iterations = args.total_timesteps // args.batch_size
+    end = int(Number(int, SEED_RANGE).high)  # the seeds derived from --seed: + env index, + update, + 10,000
+    if args.seed + args.num_envs + args.num_iterations + 10_000 >= end:
+        p.error(f"--seed {args.seed}: the seeds the run derives from it (seed + envs + updates + 10,000) reach {end}")
 
 
 def resolve_augmentation(p, args, kind, method_defaults):
@@ -739,15 +783,20 @@ def record_episode(env, policy, path, seed, max_steps=None):
     frame = np.ascontiguousarray(env.render())
     fps = env.metadata.get("render_fps") or 30
     video = imageio_ffmpeg.write_frames(tmp, frame.shape[1::-1], fps=fps, macro_block_size=1, ffmpeg_log_level="error")
-    video.send(None)
-    video.send(frame)
     total, steps, done = 0.0, 0, False
-    while not done and steps != max_steps:
-        obs, reward, terminated, truncated, _ = env.step(policy(obs))
-        video.send(np.ascontiguousarray(env.render()))
-        total, steps, done = total + float(reward), steps + 1, terminated or truncated
-    video.close()
-    os.replace(tmp, path)
+    try:  # ffmpeg fails as a broken pipe or an IOError where the disk is full
+        video.send(None)
+        video.send(frame)
+        while not done and steps != max_steps:
+            obs, reward, terminated, truncated, _ = env.step(policy(obs))
+            video.send(np.ascontiguousarray(env.render()))
+            total, steps, done = total + float(reward), steps + 1, terminated or truncated
+        video.close()
+        os.replace(tmp, path)
+    except (OSError, RuntimeError) as e:
+        with contextlib.suppress(OSError):
+            os.remove(tmp)
+        raise SystemExit(f"{PROG}: error: could not write the video {path}: {str(e).splitlines()[0][:200]}") from None
     return total, steps + 1
 
 
@@ -756,10 +805,10 @@ def record_episode(env, policy, path, seed, max_steps=None):
 # Arguments that may change when a run is resumed (where it writes, what it records, how fast the same update
 # runs); every other one must match.
 RESUMABLE_CHANGES = set(
-    "resume run_name run_dir checkpoint_every save_model cuda num_threads git_commit cpu cpu_capability native_bf16 "
-    "device track wandb_project_name "
-    "wandb_entity capture_video video_every video_max_steps".split()
-) | {"compile"}  # this script's own
+    "resume replace_run run_name run_dir checkpoint_every save_model cuda num_threads git_commit track "
+    "wandb_project_name wandb_entity capture_video video_every video_max_steps".split()
+) | {"cpu", "cpu_capability", "native_bf16", "device"}  # the platform (machine())
+RESUMABLE_CHANGES |= {"compile"}  # this script's own
 # Besides tensors and plain containers, checkpoints and models hold numpy arrays and scalars (normalisation
 # statistics, numpy's RNG state). Loading allows these types and nothing else: a file that would run code is refused.
 NUMPY_TYPES = [
@@ -769,6 +818,9 @@ NUMPY_TYPES = [
     np.dtype,
     *(type(np.dtype(t)) for t in (np.float64, np.float32, np.uint32, np.int64, np.bool_)),
 ]
+
+
+RUN_FILES = ("events.out.tfevents.*", "checkpoints/update_*.pt", "model.pt")  # what makes a folder a run's
 
 
 class CheckpointError(Exception):
@@ -846,6 +898,13 @@ def load_checkpoint(path):
         raise CheckpointError(f"{path} is a folder: pass a file in it, such as <run>/checkpoints/update_<N>.pt")
     if not os.path.exists(path):
         raise CheckpointError(f"{path}: no such file")
+    try:  # torch's zip format checks no CRC when it loads: a flipped byte would load as a changed weight
+        with zipfile.ZipFile(path) as archive:
+            damaged = archive.testzip()
+    except (zipfile.BadZipFile, OSError):
+        damaged = None  # not a zip: torch's legacy format, or no checkpoint at all (below)
+    if damaged:
+        raise CheckpointError(f"checkpoint {path} is corrupt (CRC check failed: {damaged})")
     try:
         with torch.serialization.safe_globals(NUMPY_TYPES):
             saved = torch.load(path, map_location="cpu", weights_only=True)
@@ -858,6 +917,11 @@ def load_checkpoint(path):
         raise CheckpointError(f"checkpoint {path} is truncated or corrupt ({type(e).__name__})") from None
     if not isinstance(saved, dict) or not isinstance(saved.get("args"), dict) or "agent" not in saved:
         raise CheckpointError(f"{path} is not a checkpoint or model of these scripts (no arguments and agent in it)")
+    if "iteration" in saved and not (
+        {"global_step", "rng"} <= saved.keys()
+        and all(isinstance(saved[k], int) for k in ("iteration", "global_step"))
+    ):
+        raise CheckpointError(f"checkpoint {path} is incomplete (no progress or random state in it)")
     return saved
 
 
@@ -910,6 +974,8 @@ def resolve_run(args):
     else the checkpoint's own, never the folder its arguments name (a copied or renamed run writes where it now
     is), else a new name. Bad input exits with one line."""
     checkpoint, run_dir, run_name = None, args.run_dir, args.run_name
+    if run_name is not None and (not run_name.strip() or os.sep in run_name or run_name in (".", "..")):
+        usage_error(f"--run-name {run_name!r}: give a folder name (no '{os.sep}', not empty)")
     if args.resume is not None:
         try:
             checkpoint, path = find_checkpoint(args)
@@ -930,10 +996,22 @@ def resolve_run(args):
     return checkpoint, run_dir, run_name
 
 
-def writable_run_folder(args):
+def writable_run_folder(args, checkpoint):
     """<run-dir>/<run name>; one error line where it cannot be created or written, checked before any env is
-    built (and removed again if new: a run refused later leaves nothing)."""
+    built (and removed again if new: a run refused later leaves nothing). A folder belongs to one run: one that
+    holds a run's files (RUN_FILES) is written only by a resume from its checkpoint; a fresh start into it is
+    refused, or with --replace-run moves the old run aside first."""
     run_path = os.path.join(args.run_dir, args.run_name)
+    if checkpoint is None and any(glob.glob(os.path.join(run_path, files)) for files in RUN_FILES):
+        if not args.replace_run:
+            why = "--resume found no usable checkpoint in it" if args.resume else "a fresh start would write into it"
+            usage_error(
+                f"{run_path} holds a run's files and {why}: continue it with --resume auto, choose another "
+                "--run-name, or move it aside with --replace-run"
+            )
+        aside = f"{run_path}.replaced-{time.strftime('%Y%m%dT%H%M%S')}"
+        os.rename(run_path, aside)
+        print(f"--replace-run: the run that was in {run_path} is now in {aside}")
     new = not os.path.exists(run_path)
     try:
         os.makedirs(run_path, exist_ok=True)
@@ -979,15 +1057,18 @@ def restore_state(checkpoint, stateful, generators, run_path, args):
     """Put a checkpoint's state (checkpoint_state) back into a new run's objects and say so; the first update to
     run and the step count."""
     restore = lambda obj, s: next(put for kind, _, put in STATE_KINDS if isinstance(obj, kind))(obj, s)  # noqa: E731
-    for name, obj in stateful.items():
-        restore(obj, checkpoint[name])
-    for name, generator in generators.items():
-        restore(generator, checkpoint["rng"][name])
-    random.setstate(checkpoint["rng"]["python"])
-    np.random.set_state(checkpoint["rng"]["numpy"])
-    torch.set_rng_state(checkpoint["rng"]["torch"])
-    if checkpoint["rng"]["cuda"] is not None and torch.cuda.is_available() and args.cuda:
-        torch.cuda.set_rng_state_all(checkpoint["rng"]["cuda"])
+    try:
+        for name, obj in stateful.items():
+            restore(obj, checkpoint[name])
+        for name, generator in generators.items():
+            restore(generator, checkpoint["rng"][name])
+        random.setstate(checkpoint["rng"]["python"])
+        np.random.set_state(checkpoint["rng"]["numpy"])
+        torch.set_rng_state(checkpoint["rng"]["torch"])
+        if checkpoint["rng"]["cuda"] is not None and torch.cuda.is_available() and args.cuda:
+            torch.cuda.set_rng_state_all(checkpoint["rng"]["cuda"])
+    except (KeyError, IndexError, TypeError, ValueError, RuntimeError) as e:
+        usage_error(f"the checkpoint's state does not fit this run: {type(e).__name__} {str(e).splitlines()[0][:160]}")
     resumed, written_by = (
         f"after update {checkpoint['iteration']} (step {checkpoint['global_step']})",
         checkpoint["args"].get("git_commit"),
@@ -1007,10 +1088,13 @@ def write_checkpoint(checkpoint_dir, iteration, state, writer):
     os.makedirs(checkpoint_dir, exist_ok=True)
     writer.flush()
     path = os.path.join(checkpoint_dir, f"update_{iteration:06d}.pt")
-    previous = sorted(glob.glob(os.path.join(checkpoint_dir, "update_*.pt")))
-    save_atomically(state, path, f"; the last good checkpoint is {previous[-1] if previous else 'none'}")
-    for old in sorted(glob.glob(os.path.join(checkpoint_dir, "update_*.pt")))[:-2]:
-        os.remove(old)
+    update_of = lambda p: int(os.path.basename(p)[len("update_") : -len(".pt")])  # noqa: E731
+    earlier = sorted((p for p in glob.glob(os.path.join(checkpoint_dir, "update_*.pt")) if p != path), key=update_of)
+    earlier = [p for p in earlier if update_of(p) < iteration]  # later ones are of a branch this run replaces
+    save_atomically(state, path, f"; the last good checkpoint is {earlier[-1] if earlier else 'none'}")
+    for old in glob.glob(os.path.join(checkpoint_dir, "update_*.pt")):
+        if old not in (path, *earlier[-1:]):
+            os.remove(old)
     return path
 
 
@@ -1147,5 +1231,21 @@ def check_parameters(agent, iteration, last_checkpoint):
         )
 
 
+def main_with_full_disk_in_one_line(argv=None):
+    """main(argv), with a full disk while the logs or a video are written said in one line (a checkpoint says it
+    itself, keeping the last good one): the event writer's thread is kept quiet, its error raised in main."""
+    threading.excepthook = lambda hook: (
+        None
+        if issubclass(hook.exc_type, OSError)
+        else sys.__excepthook__(hook.exc_type, hook.exc_value, hook.exc_traceback)
+    )
+    try:
+        main(argv)
+    except OSError as e:
+        if e.errno not in (errno.ENOSPC, errno.EDQUOT):
+            raise
+        sys.exit(f"{PROG}: error: the disk is full ({e.strerror}); the run stopped, its last good checkpoint is kept")
+
+
 if __name__ == "__main__":
-    main()
+    main_with_full_disk_in_one_line()

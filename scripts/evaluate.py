@@ -26,12 +26,23 @@ import ppo_continuous_bae  # noqa: E402
 import ppo_procgen_bae  # noqa: E402
 
 
+def load_agent(agent, saved, path):
+    """agent with the saved parameters; one error line where they do not fit it."""
+    try:
+        agent.load_state_dict(saved["agent"])
+    except (KeyError, TypeError, AttributeError, RuntimeError) as e:
+        raise SystemExit(f"evaluate.py: error: {path}'s agent does not fit its environment ({type(e).__name__})")
+    return agent
+
+
 def evaluate_continuous(train_args, saved, args):
-    obs_rms = saved["obs_rms"]
+    obs_rms = saved.get("obs_rms")
+    if not (isinstance(obs_rms, dict) and {"mean", "var"} <= obs_rms.keys()):
+        raise SystemExit(f"evaluate.py: error: {args.model} holds no observation normalisation (obs_rms)")
     ppo_continuous_bae.register_envs()
     env = ppo_continuous_bae.make_env(train_args["env_id"])()
     agent = ppo_continuous_bae.Agent(int(np.prod(env.observation_space.shape)), int(np.prod(env.action_space.shape)))
-    agent.load_state_dict(saved["agent"])
+    load_agent(agent, saved, args.model)
     low, high = env.action_space.low, env.action_space.high
     rng = np.random.default_rng(args.seed)
 
@@ -86,8 +97,7 @@ def evaluate_procgen(train_args, saved, args):
     if args.uniform_random:
         agent = UniformPolicy()
     else:
-        agent = ppo_procgen_bae.Agent(15).to(memory_format=torch.channels_last)
-        agent.load_state_dict(saved["agent"])
+        agent = load_agent(ppo_procgen_bae.Agent(15).to(memory_format=torch.channels_last), saved, args.model)
     game, mode = train_args["env_id"], train_args["distribution_mode"]
     levels = ppo_procgen_bae.ProcgenVectorEnv(
         args.episodes, game, train_args["num_levels"], train_args["start_level"], mode, args.seed
@@ -117,7 +127,7 @@ def build_parser():
     p.add_argument("model", help="model.pt or checkpoints/update_*.pt of a run")
     p.add_argument(
         "--episodes",
-        type=ppo_continuous_bae.Number(int, "[1, inf)"),
+        type=ppo_continuous_bae.Number(int, "[1, 10000]"),
         default=10,
         help="episodes to average over (Procgen: that many environments, one episode each, on the "
         "training levels and on the full distribution) (default: 10)",
@@ -158,9 +168,9 @@ def main(argv=None):
         train_args = saved["args"]
     except ppo_continuous_bae.CheckpointError as e:
         p.exit(2, f"evaluate.py: error: {e}\n")
-    except (KeyError, TypeError):
-        p.exit(2, f"evaluate.py: error: {args.model} is not a model or checkpoint of these scripts\n")
 
+    if args.video and (os.path.isdir(args.video) or args.video.endswith(os.sep)):
+        p.exit(2, f"evaluate.py: error: --video {args.video} is a folder: give the video file's path (.mp4)\n")
     if args.video:
         os.environ.setdefault("MUJOCO_GL", "egl")  # headless DeepMind Control frames
         os.makedirs(os.path.dirname(os.path.abspath(args.video)), exist_ok=True)

@@ -552,6 +552,14 @@ def main():
         "--workers", type=int, default=None, help="processes reading logs and drawing (default: one per CPU)"
     )
     args = p.parse_args()
+    if not 1 <= args.bins <= 10_000:
+        p.exit(2, f"plot.py: error: --bins must be in [1, 10000], got {args.bins}\n")
+    if not 0 < args.final_fraction <= 1:  # nan fails this too
+        p.exit(2, f"plot.py: error: --final-fraction must be in (0, 1], got {args.final_fraction}\n")
+    if not 1 <= args.reps <= 1_000_000:
+        p.exit(2, f"plot.py: error: --reps must be in [1, 1000000], got {args.reps}\n")
+    if os.path.exists(args.out) and not os.path.isdir(args.out):
+        p.exit(2, f"plot.py: error: --out {args.out} is a file, not a folder\n")
     if args.workers is not None and args.workers < 1:
         p.exit(2, f"plot.py: error: --workers must be at least 1, got {args.workers}\n")
     if args.until is not None and args.until < 1:
@@ -565,7 +573,18 @@ def main():
     if missing:
         has = ", ".join(sorted(available))
         p.exit(2, f"plot.py: error: no runs of {', '.join(missing)} in {args.runs_dir} (it has {has})\n")
-    runs = load_runs(args.runs_dir, args.workers, args.envs, args.until)
+    try:
+        runs = load_runs(args.runs_dir, args.workers, args.envs, args.until)
+    except ValueError as e:  # an event file that does not parse
+        p.exit(2, f"plot.py: error: {e}\n")
+    try:
+        write_outputs(runs, args)
+    except OSError as e:
+        p.exit(1, f"plot.py: error: could not write to {args.out}: {e.strerror} ({e.filename or ''})\n")
+
+
+def write_outputs(runs, args):
+    """The figures and tables of runs into args.out."""
     os.makedirs(args.out, exist_ok=True)
 
     panels = [

@@ -74,6 +74,16 @@ if [ "$slurm" = 0 ]; then
   done
 fi
 [ -z "$label" ] || [[ "$label" =~ ^[a-z0-9]+$ ]] || die "--label must be lower-case letters and digits, got '$label'"
+for list in only_envs only_methods; do  # comma lists: no empty entry (a trailing comma, ",,")
+  flag=--${list#only_}
+  [ -z "${!list}" ] || [[ "${!list}" =~ ^[^,]+(,[^,]+)*$ ]] || die "$flag has an empty entry: '${!list}'"
+done
+for flag in "${extra[@]}"; do  # what the sweep sets for each run is its own; abbreviations count (argparse's)
+  name=${flag%%=*}
+  for own in --env-id --method --seed --total-timesteps --run-dir --run-name --resume; do
+    [[ "$name" == --?* && "$own" == "$name"* ]] && die "$name after -- is set by the sweep for each run (use its options)"
+  done
+done
 [ -f "$code/ppo_continuous_bae.py" ] || die "--code $code holds no ppo_continuous_bae.py"
 code=$(cd "$code" && pwd)
 [ -z "$time_limit" ] || [[ "$time_limit" =~ ^([0-9]+-)?[0-9]+(:[0-9]{2}){0,2}$ ]] \
@@ -237,33 +247,46 @@ finished() {  # <name>.done holds the total the run reached (empty: written befo
   [ -e "$marker" ] && { [ ! -s "$marker" ] || [ "$(cat "$marker")" -ge "$total" ]; }
 }
 run_one() {  # in its own background shell, which holds the run's lock until the run exits
-  local name=$1 cmd=$2 status=0
+  local name=$1 cmd=$2 status=0 aside
+  trap true INT TERM  # the run gets the signal too: wait for its checkpoint and exit status
   exec 9>> "$run_dir/logs/$name.lock"
   if ! flock -n 9; then echo "skip    $name (running in another sweep)"; return 0; fi
   if finished "$name"; then echo "skip    $name (finished)"; return 0; fi
   rm -f "$run_dir/logs/$name.failed"
+  if [ -d "$run_dir/$name" ] && ! compgen -G "$run_dir/$name/checkpoints/update_*.pt" > /dev/null; then
+    aside="$run_dir/$name.partial-$(date +%Y%m%dT%H%M%S)"  # stopped before its first checkpoint: start afresh
+    mv "$run_dir/$name" "$aside"
+    echo "[sweep.sh $(date -u +%Y-%m-%dT%H:%M:%S)] no checkpoint to resume: the partial run moved to $aside" \
+      >> "$run_dir/logs/$name.log"
+  fi
   echo "start   $name"
   eval "$cmd" >> "$run_dir/logs/$name.log" 2>&1 || status=$?
   if [ "$status" = 0 ]; then
     echo "$total" > "$run_dir/logs/$name.done"; echo "done    $name"
+  elif [ "$status" = 130 ] || [ "$status" = 143 ]; then
+    echo "stopped $name (signal; it resumes from its checkpoint when the sweep starts again)"
   else
     touch "$run_dir/logs/$name.failed"; echo "FAILED  $name (exit $status; see $run_dir/logs/$name.log)"
   fi
 }
+stopping=0
+trap 'stopping=1; echo "sweep.sh: signal: no new run starts; the running ones checkpoint and stop"' INT TERM
 started=()
 for i in "${!commands[@]}"; do
   name=${names[$i]}
   if finished "$name"; then echo "skip    $name (finished)"; continue; fi
-  while [ "$(jobs -rp | wc -l)" -ge "$jobs" ]; do wait -n || true; done
+  while [ "$stopping" = 0 ] && [ "$(jobs -rp | wc -l)" -ge "$jobs" ]; do wait -n || true; done
+  [ "$stopping" = 0 ] || break
   started+=("$name")
   run_one "$name" "${commands[$i]}" &
 done
-wait
+while [ "$(jobs -rp | wc -l)" -gt 0 ]; do wait || true; done  # a trapped signal ends wait early
 failed=0; elsewhere=0
 for name in "${started[@]}"; do
   if [ -e "$run_dir/logs/$name.failed" ]; then failed=$((failed + 1))
   elif ! finished "$name"; then elsewhere=$((elsewhere + 1)); fi
 done
 [ "$failed" = 0 ] || { echo "sweep.sh: $failed runs failed" >&2; exit 1; }
+[ "$stopping" = 0 ] || { echo "sweep.sh: stopped by a signal; start it again to resume"; exit 130; }
 [ "$elsewhere" = 0 ] || { echo "sweep.sh: another sweep under $run_dir is running $elsewhere of these runs"; exit 0; }
 echo "all ${#commands[@]} runs of $preset finished under $run_dir"

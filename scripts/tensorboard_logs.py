@@ -12,6 +12,7 @@ import ast
 import os
 import struct
 
+from google.protobuf.message import DecodeError
 from tensorboard.compat.proto import event_pb2
 
 HEADER = struct.Struct("<QI")  # a record: uint64 length, uint32 checksum of it, data, uint32 checksum of the data
@@ -64,7 +65,10 @@ def read_scalars(run_path, wall_time=False, tags=None):
     parse, start_status = event_pb2.Event.FromString, event_pb2.SessionLog.START
     for name in names:
         for record in event_records(os.path.join(run_path, name)):
-            event = parse(record)
+            try:
+                event = parse(record)
+            except DecodeError:
+                raise ValueError(f"{os.path.join(run_path, name)} is not a readable TensorBoard event file") from None
             kind = event.WhichOneof("what")
             if kind == "summary":
                 step = event.step

@@ -151,8 +151,8 @@ def test_make_binds_the_parameters_and_refuses_one_the_augmentation_does_not_tak
 def test_parameter_flags_list_every_parameter_of_a_kind_with_each_augmentations_default():
     flags = augmentations.parameter_flags("vector", {"bae": {"low": 0.8}})
     assert set(flags) == {"low", "high", "per_sample", "std"}
-    assert flags["low"] == (0.6, "[0, inf)", "0.6 for amplitude_scale; bae: 0.8")
-    assert flags["std"] == (0.1, "[0, inf)", "0.1 for gaussian_noise")
+    assert flags["low"] == (0.6, "[0, 1000]", "0.6 for amplitude_scale; bae: 0.8")
+    assert flags["std"] == (0.1, "[0, 1000]", "0.1 for gaussian_noise")
     assert augmentations.parameter_flags("image", {})["p"] == (0.3, "[0, 1]", "0.3 for grayscale, 0.5 for flip")
 
 

@@ -311,7 +311,7 @@ def test_same_seed_gives_identical_first_update(tmp_path):
         (["--aug", "cutout_color"], "augmentation 'cutout_color' is for image observations"),
         (["--aug", "nope"], "unknown augmentation 'nope'"),
         (["--num-minibatches", "3"], "--num-minibatches 3 does not divide the batch"),
-        (["--num-steps", "0"], "argument --num-steps: must be in [1, inf), got 0"),
+        (["--num-steps", "0"], "argument --num-steps: must be in [1, 1000000], got 0"),
         (["--total-timesteps", "100"], "less than one rollout"),
         (["--aug-low", "2", "--aug-high", "1"], "--aug-low 2.0 is above --aug-high 1.0"),
         (
@@ -356,7 +356,7 @@ def test_cli_error_from_a_fresh_process():
     )
     assert result.returncode == 2
     assert result.stderr.strip().splitlines() == [
-        "ppo_continuous_bae.py: error: argument --num-steps: must be in [1, inf), got 0 (see --help)"
+        "ppo_continuous_bae.py: error: argument --num-steps: must be in [1, 1000000], got 0 (see --help)"
     ]
 
 

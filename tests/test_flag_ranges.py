@@ -99,7 +99,7 @@ def test_every_augmentation_parameter_is_a_flag_with_the_augmentations_own_defau
     every = {param for name in augmentations.names(kind) for param in augmentations.parameters(name)}
     flags = {a.dest for a in module.build_parser()._actions}
     assert {f"aug_{param}" for param in every} <= flags
-    for method in module.METHODS:
+    for method in (m for m in module.METHODS if m != "gae"):  # gae uses no augmentation: --aug is refused there
         for name in augmentations.names(kind):
             args = module.parse_args(["--method", method, "--aug", name])
             own = module.METHOD_AUG_DEFAULTS.get(method, {})

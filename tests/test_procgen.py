@@ -177,7 +177,7 @@ def test_observations_are_uint8_nhwc_and_model_takes_them():
         (["--aug-pad", "2"], "--aug-pad does not apply to --aug cutout_color (it takes: --aug-box-min, --aug-box-max"),
         (["--aug", "flip", "--aug-p", "1.5"], "argument --aug-p: must be in [0, 1], got 1.5"),
         (["--aug", "random_conv", "--aug-kernel-size", "4"], "random_conv's kernel_size must be odd"),
-        (["--aug", "random_conv", "--aug-kernel-size", "0"], "argument --aug-kernel-size: must be in [1, inf), got 0"),
+        (["--aug", "random_conv", "--aug-kernel-size", "0"], "argument --aug-kernel-size: must be in [1, 64], got 0"),
     ],
 )
 def test_bad_input_one_error_line_exit_2_before_any_env(flags, message, monkeypatch, capsys):

@@ -1,0 +1,325 @@
+"""No run can overwrite, mix or silently corrupt another: a used run folder is written only by a resume from its
+checkpoint, sweeps cannot mislabel or mix runs, checkpoints are verified before use, and a full disk or a bad
+input is one line (issue 40's table, row by row)."""
+
+import glob
+import hashlib
+import os
+import signal
+import struct
+import subprocess
+import sys
+import time
+import zipfile
+
+import pytest
+
+import ppo_continuous_bae
+from conftest import ROOT, read_scalars
+
+SCRIPT = os.path.join(ROOT, "ppo_continuous_bae.py")
+SWEEP = os.path.join(ROOT, "scripts", "sweep.sh")
+TINY = ["--env-id", "dm_control/cartpole-three_poles-v0", "--num-steps", "64", "--num-minibatches", "2"]
+TINY += ["--update-epochs", "1", "--no-compile", "--checkpoint-every", "1"]
+
+
+def train(run_dir, total, *flags):
+    command = [sys.executable, SCRIPT, *TINY, "--total-timesteps", str(total), "--run-dir", str(run_dir)]
+    return subprocess.run([*command, "--run-name", "run", *flags], capture_output=True, text=True)
+
+
+def digests(folder):
+    return {
+        path: hashlib.sha256(open(path, "rb").read()).hexdigest()
+        for path in glob.glob(os.path.join(folder, "**"), recursive=True)
+        if os.path.isfile(path)
+    }
+
+
+def one_line(result, *parts):
+    lines = result.stderr.strip().splitlines()
+    assert result.returncode == 2 and len(lines) == 1, result.stderr
+    assert all(part in lines[0] for part in parts), lines[0]
+    return lines[0]
+
+
+@pytest.mark.slow
+def test_a_fresh_start_into_a_used_run_folder_is_refused_and_replace_run_moves_the_old_run_aside(tmp_path):
+    assert train(tmp_path, 64 * 3, "--save-model").returncode == 0
+    before = digests(tmp_path / "run")
+    refused = train(tmp_path, 64 * 4, "--learning-rate", "1e-3")  # another run, same --run-name
+    one_line(refused, f"{tmp_path / 'run'} holds a run's files", "--resume auto", "--replace-run")
+    assert digests(tmp_path / "run") == before
+    replaced = train(tmp_path, 64 * 2, "--learning-rate", "1e-3", "--replace-run")
+    assert replaced.returncode == 0 and "--replace-run: the run that was in" in replaced.stdout, replaced.stderr
+    [aside] = glob.glob(str(tmp_path / "run.replaced-*"))
+    assert digests(aside) == {path.replace(str(tmp_path / "run"), aside): d for path, d in before.items()}
+    assert [s for s, _ in read_scalars(str(tmp_path / "run"))["losses/value_loss"]] == [64, 128]
+
+
+@pytest.mark.slow
+def test_resume_auto_without_a_usable_checkpoint_never_restarts_into_the_folder(tmp_path):
+    """Killed before its first checkpoint, or both checkpoints damaged: --resume auto refuses (it used to start
+    afresh in the same folder, logging every step twice)."""
+    assert train(tmp_path / "a", 64 * 2).returncode == 0
+    for path in glob.glob(str(tmp_path / "a" / "run" / "checkpoints" / "*.pt")):
+        with open(path, "r+b") as f:
+            f.truncate(100)
+    refused = train(tmp_path / "a", 64 * 2, "--resume", "auto")
+    assert "trying an older one" in refused.stderr
+    assert refused.returncode == 2 and "--resume found no usable checkpoint in it" in refused.stderr.splitlines()[-1]
+    (tmp_path / "b" / "run").mkdir(parents=True)  # a run killed before its first checkpoint: event files only
+    (tmp_path / "b" / "run" / "events.out.tfevents.1.host").write_bytes(b"")
+    one_line(train(tmp_path / "b", 64 * 2, "--resume", "auto"), "--resume found no usable checkpoint in it")
+
+
+def test_checkpoints_kept_are_the_newest_two_by_update_number_up_to_the_one_written(tmp_path):
+    class Writer:
+        def flush(self):
+            pass
+
+    folder = tmp_path / "checkpoints"
+    folder.mkdir()
+    for update in (2, 10, 1000000):  # a branch this run replaces (10), and a number past six digits
+        (folder / f"update_{update:06d}.pt").write_bytes(b"old")
+    path = ppo_continuous_bae.write_checkpoint(str(folder), 3, {"x": 1}, Writer())
+    assert sorted(os.listdir(folder)) == ["update_000002.pt", "update_000003.pt"] and path.endswith("000003.pt")
+
+
+@pytest.mark.slow
+def test_a_flipped_byte_in_a_checkpoint_is_refused_and_resume_falls_back_to_the_older_one(tmp_path):
+    assert train(tmp_path, 64 * 3).returncode == 0
+    older, newest = sorted(glob.glob(str(tmp_path / "run" / "checkpoints" / "*.pt")))
+    with zipfile.ZipFile(newest) as archive:  # a byte inside a stored tensor, not in the zip's headers
+        info = next(i for i in archive.infolist() if "/data/" in i.filename and i.file_size > 64)
+    with open(newest, "r+b") as f:
+        f.seek(info.header_offset + 26)  # the local header's name and extra lengths, then the data
+        name_length, extra_length = struct.unpack("<HH", f.read(4))
+        f.seek(info.header_offset + 30 + name_length + extra_length + 40)
+        byte = f.read(1)
+        f.seek(-1, os.SEEK_CUR)
+        f.write(bytes([byte[0] ^ 0x10]))
+    with pytest.raises(ppo_continuous_bae.CheckpointError, match="is corrupt \\(CRC check failed"):
+        ppo_continuous_bae.load_checkpoint(newest)
+    evaluate = [sys.executable, os.path.join(ROOT, "scripts", "evaluate.py"), newest]
+    one_line(subprocess.run(evaluate, capture_output=True, text=True), "CRC check failed")
+    resumed = train(tmp_path, 64 * 3, "--resume", "auto")
+    assert resumed.returncode == 0, resumed.stderr
+    assert "CRC check failed" in resumed.stderr and "trying an older one" in resumed.stderr
+    assert f"after update {int(os.path.basename(older)[7:13])}" in resumed.stdout
+
+
+@pytest.mark.slow
+def test_a_checkpoint_shaped_file_with_missing_or_misshaped_state_is_one_line(tmp_path):
+    import torch
+
+    assert train(tmp_path, 64 * 2, "--save-model").returncode == 0
+    good = ppo_continuous_bae.load_checkpoint(sorted(glob.glob(str(tmp_path / "run" / "checkpoints" / "*.pt")))[-1])
+    wrong = {k: v * 0 + 1 if k.endswith("weight") else v for k, v in good["agent"].items()}
+    wrong["critic.0.weight"] = torch.zeros(3, 3)
+    cases = {
+        "no_rng": ({k: v for k, v in good.items() if k != "rng"}, "is incomplete"),
+        "text_iteration": ({**good, "iteration": "2"}, "is incomplete"),
+        "empty_agent": ({**good, "agent": {}}, "does not fit this run"),
+        "wrong_shapes": ({**good, "agent": wrong}, "does not fit this run"),
+    }
+    for name, (state, message) in cases.items():
+        path = tmp_path / f"{name}.pt"
+        torch.save(state, path)
+        one_line(train(tmp_path / name, 64 * 2, "--resume", str(path), "--run-name", "x"), message)
+    evaluate = [sys.executable, os.path.join(ROOT, "scripts", "evaluate.py")]
+    for name in ("empty_agent", "wrong_shapes"):
+        model = tmp_path / f"{name}_model.pt"
+        torch.save({"args": good["args"], "agent": cases[name][0]["agent"], "obs_rms": {"mean": 0, "var": 1}}, model)
+        result = subprocess.run([*evaluate, str(model), "--episodes", "1"], capture_output=True, text=True)
+        assert result.returncode == 1 and result.stderr.strip().splitlines() == [
+            f"evaluate.py: error: {model}'s agent does not fit its environment (RuntimeError)"
+        ], result.stderr
+    video = subprocess.run(
+        [*evaluate, str(tmp_path / "run" / "model.pt"), "--video", str(tmp_path)], capture_output=True, text=True
+    )
+    one_line(video, "is a folder")
+
+
+def test_idle_flags_the_seed_range_and_an_empty_run_name_are_refused_before_anything_runs(monkeypatch, capsys):
+    from conftest import usage_error_lines
+
+    builders = [(ppo_continuous_bae, "make_vector_env")]
+    cases = [
+        (["--method", "gae", "--bae-num-augs", "5"], "--bae-num-augs is for --method bae"),
+        (["--method", "rad", "--drac-coef", "5"], "--drac-coef is for --method drac"),
+        (["--method", "gae", "--aug", "gaussian_noise"], "--aug does nothing with --method gae"),
+        (["--method", "gae", "--aug-low", "0.1"], "--aug-low does nothing with --method gae"),
+        (["--video-max-steps", "10"], "--video-max-steps does nothing without --capture-video"),
+        (["--seed", "4294967295", "--num-envs", "2"], "the seeds the run derives from it"),
+        (["--run-name", ""], "--run-name '': give a folder name"),
+        (["--ent-coef", "1e30"], "argument --ent-coef: must be in [0, 1000]"),
+        (["--num-threads", "18446744073709551616"], "argument --num-threads: must be in [1, 1024]"),
+    ]
+    for flags, message in cases:
+        err = usage_error_lines(ppo_continuous_bae.main, flags, monkeypatch, capsys, builders)
+        assert len(err) == 1 and message in err[0], (flags, err)
+
+
+@pytest.mark.slow
+def test_a_budget_that_is_no_whole_number_of_rollouts_says_how_many_steps_run(tmp_path):
+    result = train(tmp_path, 64 * 2 + 10)
+    assert (
+        result.returncode == 0 and "--total-timesteps 138 is not a whole number of rollouts: 128 steps" in result.stdout
+    )
+
+
+@pytest.mark.slow
+def test_a_full_disk_while_the_logs_are_written_is_one_line_and_keeps_the_last_checkpoint(tmp_path, monkeypatch):
+    """Simulated: the event writer's thread fails with ENOSPC after the first checkpoint."""
+    code = (
+        "import errno, sys; sys.path.insert(0, sys.argv[1]); import ppo_continuous_bae as m\n"
+        "from tensorboard.summary.writer import event_file_writer as w\n"
+        "write, calls = w._AsyncWriter.write, [0]\n"
+        "def full(self, data):\n"
+        "    calls[0] += 1\n"
+        "    if calls[0] > 60: raise OSError(errno.ENOSPC, 'No space left on device')\n"
+        "    return write(self, data)\n"
+        "w._AsyncWriter.write = full\n"
+        "m.main_with_full_disk_in_one_line(sys.argv[2:])\n"
+    )
+    flags = [*TINY, "--total-timesteps", str(64 * 30), "--run-dir", str(tmp_path), "--run-name", "run"]
+    result = subprocess.run([sys.executable, "-c", code, ROOT, *flags], capture_output=True, text=True)
+    assert result.returncode == 1 and result.stderr.strip().splitlines() == [
+        "ppo_continuous_bae.py: error: the disk is full (No space left on device); the run stopped, its last good "
+        "checkpoint is kept"
+    ], result.stderr
+    assert glob.glob(str(tmp_path / "run" / "checkpoints" / "update_*.pt"))
+
+
+def fake_python(tmp_path, seconds):
+    """A stand-in for python that logs its run, sleeps, and on SIGINT or SIGTERM exits as a run does (130, 143)."""
+    fake = tmp_path / "fake_python"
+    fake.write_text(
+        "#!/usr/bin/env bash\n"
+        'name=$(echo "$*" | sed "s/.*--run-name \\([^ ]*\\).*/\\1/")\n'
+        'echo "$name" >> "$FAKE_CALLS"\n'
+        "trap 'exit 130' INT\ntrap 'exit 143' TERM\n"
+        f"sleep {seconds} & wait\n"
+    )
+    fake.chmod(0o755)
+    return {**os.environ, "PYTHON": str(fake), "FAKE_CALLS": str(tmp_path / "calls")}
+
+
+@pytest.mark.parametrize(
+    "flag",
+    [
+        "--method",
+        "--seed",
+        "--env-id",
+        "--run-name",
+        "--run-dir",
+        "--total-timesteps",
+        "--resume",
+        "--meth",
+        "--run-name=x",
+    ],
+)
+def test_the_sweep_refuses_a_flag_after_the_separator_that_it_sets_itself(flag, tmp_path):
+    result = subprocess.run(
+        ["bash", SWEEP, "smoke", "--no-check", "--dry-run", "--", flag, "1"], capture_output=True, text=True
+    )
+    assert result.returncode == 2 and "is set by the sweep for each run" in result.stderr, result.stderr
+
+
+@pytest.mark.parametrize("option,value", [("--methods", "gae,"), ("--methods", "gae,,bae"), ("--envs", ",x")])
+def test_the_sweep_refuses_an_empty_entry_in_a_list(option, value):
+    result = subprocess.run(
+        ["bash", SWEEP, "smoke", "--no-check", "--dry-run", option, value], capture_output=True, text=True
+    )
+    assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1 and "empty entry" in result.stderr
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_to_the_sweep_stops_it_marks_its_runs_stopped_and_starts_no_new_one(sig, tmp_path):
+    env = fake_python(tmp_path, 30)
+    run_dir = tmp_path / "runs"
+    command = ["bash", SWEEP, "smoke", "--no-check", "--jobs", "2", "--seeds", "3", "--run-dir", str(run_dir)]
+    sweep = subprocess.Popen(
+        command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, start_new_session=True
+    )
+    deadline = time.time() + 60
+    while not (tmp_path / "calls").exists() or len((tmp_path / "calls").read_text().split()) < 2:
+        assert time.time() < deadline and sweep.poll() is None
+        time.sleep(0.1)
+    time.sleep(0.5)
+    os.killpg(sweep.pid, sig)
+    out, err = sweep.communicate(timeout=60)
+    assert sweep.returncode == 130, (out, err)
+    assert "no new run starts" in out and sum(line.startswith("stopped ") for line in out.splitlines()) == 2, out
+    assert "FAILED" not in out
+    assert len((tmp_path / "calls").read_text().split()) == 2  # of the 12 runs, only the two running ones started
+    assert not glob.glob(str(run_dir / "logs" / "*.failed"))
+
+
+def test_the_sweep_moves_a_run_that_never_reached_a_checkpoint_aside_and_starts_it_afresh(tmp_path):
+    env = fake_python(tmp_path, 0)
+    run_dir = tmp_path / "runs"
+    partial = run_dir / "dm_control-cartpole-three_poles-v0__gae__1"
+    partial.mkdir(parents=True)
+    (partial / "events.out.tfevents.1.host").write_text("a run killed before its first checkpoint")
+    result = subprocess.run(
+        ["bash", SWEEP, "smoke", "--no-check", "--methods", "gae", "--run-dir", str(run_dir)],
+        capture_output=True,
+        text=True,
+        env=env,
+    )
+    assert result.returncode == 0, result.stderr
+    [aside] = glob.glob(str(run_dir / "dm_control-cartpole-three_poles-v0__gae__1.partial-*"))
+    assert os.listdir(aside) == ["events.out.tfevents.1.host"]
+    log = (run_dir / "logs" / "dm_control-cartpole-three_poles-v0__gae__1.log").read_text()
+    assert f"no checkpoint to resume: the partial run moved to {aside}" in log
+
+
+def test_plot_refuses_an_unreadable_event_file_and_out_of_range_options_in_one_line(tmp_path):
+    plot = [sys.executable, os.path.join(ROOT, "scripts", "plot.py")]
+    run = tmp_path / "runs" / "env__gae__1"
+    run.mkdir(parents=True)
+    (run / "events.out.tfevents.1.host").write_bytes(
+        b"\x0a\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00" + os.urandom(10) + b"\x00" * 4
+    )
+    (tmp_path / "a_file").write_text("")
+    cases = [
+        ([], "is not a readable TensorBoard event file"),
+        (["--bins", "0"], "--bins must be in"),
+        (["--final-fraction", "nan"], "--final-fraction must be in (0, 1]"),
+        (["--final-fraction", "0"], "--final-fraction must be in (0, 1]"),
+        (["--reps", "0"], "--reps must be in"),
+    ]
+    for flags, message in cases:
+        result = subprocess.run(
+            [*plot, str(tmp_path / "runs"), "--out", str(tmp_path / "out"), *flags], capture_output=True, text=True
+        )
+        assert result.returncode == 2 and result.stderr.strip().splitlines() == [result.stderr.strip()], result.stderr
+        assert message in result.stderr, (flags, result.stderr)
+    result = subprocess.run(
+        [*plot, str(tmp_path / "runs"), "--out", str(tmp_path / "a_file")], capture_output=True, text=True
+    )
+    assert result.returncode == 2 and "is a file, not a folder" in result.stderr
+
+
+@pytest.mark.slow
+def test_a_compiled_run_keeps_a_compile_cache_per_cpu_capability(tmp_path):
+    """inductor's cache does not key its kernels by ATEN_CPU_CAPABILITY: each capability gets its own folder, so
+    a run under another dispatch never loads the first one's kernels, and both train."""
+    env = {k: v for k, v in os.environ.items() if k != "TORCHINDUCTOR_CACHE_DIR"}
+    env |= {"TMPDIR": str(tmp_path), "USER": "tester"}
+    for name, capability in (("default", "DEFAULT"), ("native", None)):
+        run_env = {**env, "ATEN_CPU_CAPABILITY": "default"} if capability else env
+        command = [sys.executable, SCRIPT, *[f for f in TINY if f != "--no-compile"], "--total-timesteps", "128"]
+        result = subprocess.run(
+            [*command, "--run-dir", str(tmp_path / name), "--run-name", "run"],
+            capture_output=True,
+            text=True,
+            env=run_env,
+        )
+        assert result.returncode == 0, result.stderr[-2000:]
+    import torch
+
+    caches = sorted(os.listdir(tmp_path / "torchinductor_tester"))
+    assert {"DEFAULT", torch.backends.cpu.get_cpu_capability()} <= set(caches), caches  # beside its headers
