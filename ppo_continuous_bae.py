@@ -884,8 +884,11 @@ def names_a_callable(path):
         else:
             with open(path, "rb") as f:
                 data = f.read()
-        for op, _, _ in pickletools.genops(data):
-            ops.add(op.name)
+        start = 0
+        while start < len(data):  # torch's legacy format is several pickles in a row, then raw storage bytes
+            for op, _, position in pickletools.genops(data[start:]):
+                ops.add(op.name)
+            start += position + 1
     except Exception:  # read up to where it stops parsing
         pass
     return bool({"GLOBAL", "STACK_GLOBAL", "INST", "OBJ"} & ops)
@@ -906,7 +909,8 @@ def load_checkpoint(path):
     if damaged:
         raise CheckpointError(f"checkpoint {path} is corrupt (CRC check failed: {damaged})")
     try:
-        with torch.serialization.safe_globals(NUMPY_TYPES):
+        with torch.serialization.safe_globals(NUMPY_TYPES), warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # torch's warnings about a refused file: the line below says it
             saved = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:
         if isinstance(e, pickle.UnpicklingError) and ("Unsupported global" in str(e) or names_a_callable(path)):
@@ -918,8 +922,7 @@ def load_checkpoint(path):
     if not isinstance(saved, dict) or not isinstance(saved.get("args"), dict) or "agent" not in saved:
         raise CheckpointError(f"{path} is not a checkpoint or model of these scripts (no arguments and agent in it)")
     if "iteration" in saved and not (
-        {"global_step", "rng"} <= saved.keys()
-        and all(isinstance(saved[k], int) for k in ("iteration", "global_step"))
+        {"global_step", "rng"} <= saved.keys() and all(isinstance(saved[k], int) for k in ("iteration", "global_step"))
     ):
         raise CheckpointError(f"checkpoint {path} is incomplete (no progress or random state in it)")
     return saved

@@ -27,13 +27,15 @@ class Payload:
 
 
 @pytest.mark.parametrize("load", [ppo_continuous_bae.load_checkpoint, ppo_procgen_bae.load_checkpoint])
-def test_a_file_carrying_a_pickled_payload_is_refused_and_runs_nothing(tmp_path, load):
+@pytest.mark.parametrize("zip_format", [True, False], ids=["zip", "legacy"])
+def test_a_file_carrying_a_pickled_payload_is_refused_and_runs_nothing(tmp_path, load, zip_format, recwarn):
     marker, path = tmp_path / "ran", tmp_path / "model.pt"
-    torch.save({"args": {"env_id": "x"}, "agent": Payload(marker)}, path)
+    torch.save({"args": {"env_id": "x"}, "agent": Payload(marker)}, path, _use_new_zipfile_serialization=zip_format)
     with pytest.raises(Exception) as error:
         load(str(path))
-    assert error.type.__name__ == "CheckpointError" and "refused" in str(error.value)
+    assert error.type.__name__ == "CheckpointError" and "refused, loading it could run code" in str(error.value)
     assert not marker.exists()
+    assert not [w for w in recwarn if "weights_only" in str(w.message)]  # our line says it; torch's stays off
 
 
 def test_evaluate_refuses_a_payload_with_one_error_line(tmp_path):
