@@ -4,9 +4,11 @@ VENV ?= .venv
 PYTHON ?= python3
 PY := $(VENV)/bin/python
 
-.PHONY: setup train test test-fast test-random test-slurm lint bench clean
+.PHONY: setup train train-procgen figures watch test test-fast test-random test-slurm lint bench clean
 
 $(VENV)/.installed: requirements.txt
+	@$(PYTHON) -c 'import sys; sys.exit(sys.version_info[:2] != (3, 11))' || { echo "make: the project needs \
+	Python 3.11 (the README's); $(PYTHON) is $$($(PYTHON) --version 2>&1). Name one: make PYTHON=python3.11"; exit 1; }
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -r requirements.txt
@@ -18,6 +20,22 @@ setup: $(VENV)/.installed
 # 198,656 steps (a few minutes on 2 CPU cores).
 train: setup
 	$(PY) ppo_continuous_bae.py --env-id dm_control/cartpole-three_poles-v0 --method bae --total-timesteps 200000
+
+# BAE-PPO on Procgen Starpilot in a few minutes on a CPU: 16 envs x 256 steps, 5 updates of 4,096 steps, in the
+# machine's fastest precision (the script's first line says which).
+train-procgen: setup
+	$(PY) ppo_procgen_bae.py --env-id starpilot --method bae --num-envs 16 --num-steps 256 --num-minibatches 4 \
+	  --total-timesteps 20480 --num-eval-envs 16 --eval-every 5 --eval-steps 64
+
+# The figures and tables of the committed 2M-step runs (docs/RESULTS.md's), into figures/.
+figures: setup
+	$(PY) scripts/plot.py docs/results/2M --out figures
+
+# A committed agent at work: HalfCheetah, BAE in the authors' configuration, seed 1, 2M steps; its return over
+# 3 episodes and a video of the first, videos/halfcheetah_bae-authors_1.mp4.
+watch: setup
+	$(PY) scripts/evaluate.py docs/results/2M/HalfCheetahBulletEnv-v0__bae-authors__1/model.pt --episodes 3 \
+	  --video videos/halfcheetah_bae-authors_1.mp4
 
 # The tests run in parallel, one worker per CPU (pytest-xdist); PYTEST_WORKERS=0 runs them in one process.
 PYTEST_WORKERS ?= auto
@@ -51,4 +69,4 @@ bench: setup
 	$(PY) scripts/bench_continuous.py
 
 clean:
-	rm -rf $(VENV) runs
+	rm -rf $(VENV) runs figures videos

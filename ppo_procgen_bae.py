@@ -10,6 +10,7 @@ ppo_continuous_bae.py.
 
 import argparse
 import contextlib
+import difflib
 import errno
 import glob
 import hashlib
@@ -371,6 +372,11 @@ class OneLineErrorParser(argparse.ArgumentParser):
     """Bad input: one error line on stderr and exit status 2."""
 
     def error(self, message):
+        if message.startswith("unrecognized arguments: "):  # a misspelt flag: the nearest ones, as for env ids
+            flags = [s for a in self._actions for s in a.option_strings]
+            typed = [word.split("=")[0] for word in message.split()[2:] if word.startswith("--")]
+            close = [m for word in typed[:1] for m in difflib.get_close_matches(word, flags, n=3, cutoff=0.7)]
+            message += f"; did you mean {' or '.join(close)}?" if close else ""
         self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
 
 
@@ -804,7 +810,7 @@ def record_episode(env, policy, path, seed, max_steps=None):
     tmp = f"{path}.tmp.mp4"
     obs, _ = env.reset(seed=seed)
     frame = np.ascontiguousarray(env.render())
-    fps = env.metadata.get("render_fps") or 30
+    fps = 1 / env.unwrapped.dt if getattr(env.unwrapped, "dt", None) else env.metadata.get("render_fps") or 30
     video = imageio_ffmpeg.write_frames(tmp, frame.shape[1::-1], fps=fps, macro_block_size=1, ffmpeg_log_level="error")
     total, steps, done = 0.0, 0, False
     try:  # ffmpeg fails as a broken pipe or an IOError where the disk is full
@@ -1234,7 +1240,7 @@ class RunOutputs:
         """After the run: the final model (--save-model, unless stopped), where the logs are, the exit status."""
         if self.args.save_model and not self.stop_signal:
             save_atomically(model, os.path.join(self.path, "model.pt"))
-        print(f"TensorBoard logs: {self.path}")
+        print(f"TensorBoard logs: {self.path} (to view them: tensorboard --logdir {self.path})")
         if self.stop_signal:
             sys.exit(128 + self.stop_signal[0])
 

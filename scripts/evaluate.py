@@ -65,8 +65,9 @@ def evaluate_continuous(train_args, saved, args):
     env.close()
     if args.video:  # the first episode again, on an environment that renders
         render_env = ppo_continuous_bae.make_render_env(train_args["env_id"])
-        ppo_continuous_bae.record_episode(render_env, policy, args.video, args.seed)
+        episode_return, frames = ppo_continuous_bae.record_episode(render_env, policy, args.video, args.seed)
         render_env.close()
+        print(f"video: {args.video} ({frames} frames, return {episode_return:.1f})")
     return {train_args["env_id"]: returns}
 
 
@@ -113,9 +114,10 @@ def evaluate_procgen(train_args, saved, args):
 
         video_args = argparse.Namespace(**train_args)
         ppo_procgen_bae.make_render_env(video_args, args.seed)
-        ppo_procgen_bae.record_episode(
+        episode_return, frames = ppo_procgen_bae.record_episode(
             ppo_procgen_bae.ProcgenRenderEnv(video_args, args.seed), policy, args.video, args.seed
         )
+        print(f"video: {args.video} ({frames} frames, return {episode_return:.1f})")
     return {
         f"{game} train levels": first_episode_returns(agent, levels, sample),
         f"{game} all levels": first_episode_returns(agent, everything, sample),

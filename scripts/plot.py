@@ -52,6 +52,7 @@ METRICS = {
 SPS_TAG = "charts/SPS"
 TAGS = {tag for tag, _ in METRICS.values()} | {SPS_TAG}
 METHOD_ORDER = list(training_methods())
+BANDS = "line: mean across seeds; band: +- 1 std"  # what every figure's legend says of its curves
 SCORES = {  # comparison.md's scores: name -> seed_rows column
     "final": "final",
     "whole-run mean": "whole_run_mean",
@@ -512,7 +513,7 @@ def grid_figure(runs, panels, bins):
         for ax, key in zip(axes, row_keys[env]):
             draw(ax, runs[env], *METRICS[key], bins)
             ax.set_title(f"{env}: {METRICS[key][1]}", fontsize=9)
-        axes[0].legend(fontsize=7)
+        axes[0].legend(fontsize=7, title=BANDS, title_fontsize=7)
     return fig
 
 
@@ -520,7 +521,7 @@ def save_panel(by_method, env, key, bins, out):
     fig, ax = plt.subplots(figsize=(5, 3.5))
     draw(ax, by_method, *METRICS[key], bins)
     ax.set_title(env)
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, title=BANDS, title_fontsize=7)
     fig.tight_layout()
     fig.savefig(os.path.join(out, f"{env}__{key}.png"), dpi=100)
     plt.close(fig)

@@ -55,16 +55,18 @@ def same_table(regenerated, committed):
     return True
 
 
-def video_frames(path):
-    """The number of frames an MP4 decodes to (imageio-ffmpeg), and their size (width, height)."""
+def video_frames(path, fps=False):
+    """The number of frames an MP4 decodes to (imageio-ffmpeg), and their size (width, height); with fps, also
+    its frame rate."""
     import warnings
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         import imageio_ffmpeg
     frames = imageio_ffmpeg.read_frames(str(path))
-    size = next(frames)["size"]
-    return sum(1 for _ in frames), size
+    meta = next(frames)
+    count = sum(1 for _ in frames)
+    return (count, meta["size"], meta["fps"]) if fps else (count, meta["size"])
 
 
 def pytest_configure(config):

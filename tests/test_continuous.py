@@ -245,6 +245,8 @@ def test_capture_video_writes_decodable_videos_and_leaves_training_alone(tmp_pat
         assert 2 <= frames <= 31 and size == ppo_continuous_bae.VIDEO_SIZE  # the reset frame and up to 30 steps
         if env_id.startswith("dm_control"):
             assert frames == 31  # its episodes last 1000 steps
+            # the environment's own rate: a control step of 0.01 s (Cartpole) or 0.02 s (Quadruped)
+            assert video_frames(video, fps=True)[2] == (100 if "cartpole" in env_id else 50)
     without = train(tmp_path / "plain", *flags)
     for tag in ["losses/value_loss", "losses/policy_loss", "losses/approx_kl", "charts/bae_value_gap"]:
         assert with_video[tag] == without[tag], tag

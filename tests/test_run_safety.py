@@ -155,6 +155,7 @@ def test_idle_flags_the_seed_range_and_an_empty_run_name_are_refused_before_anyt
         (["--run-name", ""], "--run-name '': give a folder name"),
         (["--ent-coef", "1e30"], "argument --ent-coef: must be in [0, 1000]"),
         (["--num-threads", "18446744073709551616"], "argument --num-threads: must be in [1, 1024]"),
+        (["--learnig-rate", "3"], "unrecognized arguments: --learnig-rate 3; did you mean --learning-rate?"),
     ]
     for flags, message in cases:
         err = usage_error_lines(ppo_continuous_bae.main, flags, monkeypatch, capsys, builders)
@@ -166,6 +167,9 @@ def test_a_budget_that_is_no_whole_number_of_rollouts_says_how_many_steps_run(tm
     result = train(tmp_path, 64 * 2 + 10)
     assert (
         result.returncode == 0 and "--total-timesteps 138 is not a whole number of rollouts: 128 steps" in result.stdout
+    )
+    assert result.stdout.splitlines()[-1] == (  # what a CleanRL user pastes
+        f"TensorBoard logs: {tmp_path / 'run'} (to view them: tensorboard --logdir {tmp_path / 'run'})"
     )
 
 
@@ -323,3 +327,13 @@ def test_a_compiled_run_keeps_a_compile_cache_per_cpu_capability(tmp_path):
 
     caches = sorted(os.listdir(tmp_path / "torchinductor_tester"))
     assert {"DEFAULT", torch.backends.cpu.get_cpu_capability()} <= set(caches), caches  # beside its headers
+
+
+def test_make_says_which_python_it_needs_when_the_one_it_finds_is_another(tmp_path):
+    fake = tmp_path / "python3"
+    fake.write_text('#!/bin/sh\ncase "$1" in --version) echo "Python 3.10.12" ;; *) exit 1 ;; esac\n')
+    fake.chmod(0o755)
+    make = ["make", "-C", ROOT, "setup", f"PYTHON={fake}", f"VENV={tmp_path / 'venv'}"]
+    result = subprocess.run(make, capture_output=True, text=True)
+    assert result.returncode != 0 and not (tmp_path / "venv").exists()
+    assert f"make: the project needs Python 3.11 (the README's); {fake} is Python 3.10.12" in result.stdout
