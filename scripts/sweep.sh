@@ -153,12 +153,13 @@ for name in "${names[@]}"; do
   listed+="$name "
 done
 checker=python3; [ -x "$code/.venv/bin/python" ] && checker=$code/.venv/bin/python
-[ "$check" = 0 ] || "$checker" - "$code" "$script" "${envs[@]}" -- --total-timesteps "$total" "${preset_flags[@]}" "${extra[@]}" <<'EOF' \
-  || exit 2
+[ "$check" = 0 ] || "$checker" - "$code" "$script" "${envs[@]}" -- "${methods[@]}" -- --total-timesteps "$total" \
+  "${preset_flags[@]}" "${extra[@]}" <<'EOF' || exit 2
 import importlib, sys
 
 code, script, rest = sys.argv[1], sys.argv[2], sys.argv[3:]
-envs, flags = rest[: rest.index("--")], rest[rest.index("--") + 1 :]
+envs, rest = rest[: rest.index("--")], rest[rest.index("--") + 1 :]
+methods, flags = rest[: rest.index("--")], rest[rest.index("--") + 1 :]
 sys.path.insert(0, code)
 try:
     module = importlib.import_module(script[: -len(".py")])
@@ -166,7 +167,8 @@ except ImportError as e:
     sys.exit(print(f"sweep.sh: note: the runs' flags are not checked ({e})", file=sys.stderr))
 if hasattr(module, "build_parser"):
     for env in envs:
-        module.parse_args(["--env-id", env, *flags])
+        for method in methods:  # a flag one of the methods would not use is refused
+            module.parse_args(["--env-id", env, "--method", method, *flags])
 EOF
 
 slurm_job() {

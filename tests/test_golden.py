@@ -150,10 +150,25 @@ def test_the_comparison_sees_a_change_past_the_tolerance():
 
 def main():
     p = argparse.ArgumentParser(description="Record the golden scalars (tests/data/golden_scalars.json).")
-    p.add_argument("--record", action="store_true", required=True)
+    how = p.add_mutually_exclusive_group(required=True)
+    how.add_argument("--record", action="store_true")
+    how.add_argument(
+        "--compare",
+        nargs=2,
+        metavar=("OLD", "NEW"),
+        help="print where two checkouts' scalars differ on this machine, config by config and method by method",
+    )
     p.add_argument("--code", default=ROOT, help="the checkout whose scripts record (default: this one)")
     p.add_argument("--scripts", nargs="+", default=sorted(CONFIGS), choices=sorted(CONFIGS))
     args = p.parse_args()
+    if args.compare:
+        for name in args.scripts:
+            script, flags = CONFIGS[name]
+            for method in METHODS:
+                old, new = (logged_scalars(script, flags, method, code) for code in args.compare)
+                lines = differences(old, {tag: events for tag, events in new.items() if tag in old})
+                print(f"{name} {method}: " + (f"{len(lines)} differences, first: {lines[0]}" if lines else "equal"))
+        return
     record = {}
     if os.path.exists(RECORD):
         with open(RECORD) as f:
