@@ -504,7 +504,8 @@ def test_procgen_sigterm_resume_save_model_and_evaluate(tmp_path):
         timeout=600,
     )
     assert result.returncode == 0, result.stderr
-    lines = result.stdout.strip().splitlines()
+    video, *lines = result.stdout.strip().splitlines()
+    assert video.startswith(f"video: {tmp_path / 'eval' / 'episode.mp4'} (")
     assert lines[0].startswith("starpilot train levels: return ") and lines[1].startswith("starpilot all levels: ")
     assert all("over 2 episodes (sampled actions)" in line for line in lines)
     frames, size = video_frames(tmp_path / "eval" / "episode.mp4")
