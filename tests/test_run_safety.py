@@ -2,6 +2,7 @@
 checkpoint, sweeps cannot mislabel or mix runs, checkpoints are verified before use, and a full disk or a bad
 input is one line (issue 40's table, row by row)."""
 
+import errno
 import glob
 import hashlib
 import os
@@ -337,3 +338,63 @@ def test_make_says_which_python_it_needs_when_the_one_it_finds_is_another(tmp_pa
     result = subprocess.run(make, capture_output=True, text=True)
     assert result.returncode != 0 and not (tmp_path / "venv").exists()
     assert f"make: the project needs Python 3.11 (the README's); {fake} is Python 3.10.12" in result.stdout
+
+
+def test_a_full_disk_while_a_video_is_written_is_one_line_and_leaves_no_partial_file(tmp_path, monkeypatch):
+    import imageio_ffmpeg
+    import numpy as np
+
+    class Env:
+        metadata = {"render_fps": 10}
+        unwrapped = None
+
+        def reset(self, seed=None):
+            return np.zeros(2), {}
+
+        def render(self):
+            return np.zeros((8, 8, 3), np.uint8)
+
+        def step(self, action):
+            return np.zeros(2), 0.0, False, False, {}
+
+    def full_disk(path, *args, **kwargs):  # ffmpeg's writer, failing as it does on a full disk
+        open(path, "wb").close()
+        yield
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(imageio_ffmpeg, "write_frames", full_disk)
+    path = tmp_path / "episode.mp4"
+    with pytest.raises(SystemExit) as stop:
+        ppo_continuous_bae.record_episode(Env(), lambda obs: 0, str(path), seed=0)
+    assert (
+        str(stop.value)
+        == f"ppo_continuous_bae.py: error: could not write the video {path}: [Errno 28] No space left on device"
+    )
+    assert os.listdir(tmp_path) == []
+
+
+def test_a_full_disk_while_plot_writes_is_one_line(tmp_path, monkeypatch, capsys):
+    import plot
+
+    run = tmp_path / "runs" / "env__gae__1"
+    from torch.utils.tensorboard import SummaryWriter
+
+    writer = SummaryWriter(str(run))
+    for step in (64, 128):
+        writer.add_scalar("charts/episodic_return", 1.0, step)
+    writer.close()
+
+    def full(runs, args):
+        raise OSError(errno.ENOSPC, "No space left on device", str(tmp_path / "out" / "all.png"))
+
+    monkeypatch.setattr(plot, "write_outputs", full)
+    monkeypatch.setattr(
+        sys, "argv", ["plot.py", str(tmp_path / "runs"), "--out", str(tmp_path / "out"), "--workers", "1"]
+    )
+    with pytest.raises(SystemExit) as stop:
+        plot.main()
+    assert stop.value.code == 1
+    out = tmp_path / "out"
+    assert capsys.readouterr().err.strip().splitlines() == [
+        f"plot.py: error: could not write to {out}: No space left on device ({out / 'all.png'})"
+    ]
