@@ -198,14 +198,17 @@ def test_a_full_disk_while_the_logs_are_written_is_one_line_and_keeps_the_last_c
 
 
 def fake_python(tmp_path, seconds):
-    """A stand-in for python that logs its run, sleeps, and on SIGINT or SIGTERM exits as a run does (130, 143)."""
+    """A stand-in for python that notes its run and sleeps; on SIGINT or SIGTERM it exits as a run does (130,
+    143). Python, as the real runs: a shell cannot trap the SIGINT that a background job starts ignoring."""
     fake = tmp_path / "fake_python"
     fake.write_text(
-        "#!/usr/bin/env bash\n"
-        'name=$(echo "$*" | sed "s/.*--run-name \\([^ ]*\\).*/\\1/")\n'
-        'echo "$name" >> "$FAKE_CALLS"\n'
-        "trap 'exit 130' INT\ntrap 'exit 143' TERM\n"
-        f"sleep {seconds} & wait\n"
+        f"#!{sys.executable}\n"
+        "import os, re, signal, sys, time\n"
+        "signal.signal(signal.SIGINT, lambda *_: sys.exit(130))\n"
+        "signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))\n"
+        "with open(os.environ['FAKE_CALLS'], 'a') as f:\n"
+        "    f.write(re.search(r'--run-name (\\S+)', ' '.join(sys.argv)).group(1) + '\\n')\n"
+        f"time.sleep({seconds})\n"
     )
     fake.chmod(0o755)
     return {**os.environ, "PYTHON": str(fake), "FAKE_CALLS": str(tmp_path / "calls")}
@@ -246,7 +249,13 @@ def test_a_signal_to_the_sweep_stops_it_marks_its_runs_stopped_and_starts_no_new
     run_dir = tmp_path / "runs"
     command = ["bash", SWEEP, "smoke", "--no-check", "--jobs", "2", "--seeds", "3", "--run-dir", str(run_dir)]
     sweep = subprocess.Popen(
-        command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, start_new_session=True
+        command,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+        start_new_session=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),  # as in a terminal, whatever pytest's
     )
     deadline = time.time() + 60
     while not (tmp_path / "calls").exists() or len((tmp_path / "calls").read_text().split()) < 2:
