@@ -12,10 +12,14 @@ bf16 >= 1.6x float32, peak memory <= 2 GB.
 --optimizer-step times only the IMPALA CNN's gradient clipping and Adam step,
 torch's defaults against fused Adam and foreach clipping, interleaved.
 
---cnn-pass times only the IMPALA CNN's forward and backward on --images images,
-float32 against bf16 autocast, interleaved: a minute's answer to whether
---bf16 pays on this machine (it is emulated, and slower, on a CPU without
-native bfloat16). Every mode first prints the CPU and whether it has native bf16.
+--cnn-pass times only the IMPALA CNN's forward and backward on --images images
+(one thread), float32 and bf16 autocast, with its GFLOP/s as a share of this
+machine's own matmul in that precision (2048x2048, smaller where one product
+takes over a second): a minute's answer to whether --bf16 pays here (it is
+emulated, and slower, on a CPU without native bfloat16) and how far the CNN is
+from the CPU's limit. With --baseline CHECKOUT another checkout's CNN is timed
+too, each in its own process, rounds interleaved, and the speed-up printed.
+Every mode first prints the CPU and whether it has native bf16.
 """
 
 import argparse
@@ -75,27 +79,109 @@ def time_optimizer_steps(rounds, steps=200):
     return {name: statistics.median(t[1:]) for name, t in times.items()}
 
 
-def time_cnn_passes(rounds, images):
-    """Median images/s of one forward and backward of the IMPALA CNN (policy and value heads), per precision."""
+def cnn_child(code, precisions, images):
+    """In a fresh process: images/s of one forward and backward of checkout `code`'s IMPALA CNN (policy and value
+    heads), per precision, after the memory setup its training does on a CPU; printed as JSON."""
     import time
 
     import torch
 
+    sys.path.insert(0, code)
     import ppo_procgen_bae
 
+    if hasattr(ppo_procgen_bae, "keep_freed_memory"):
+        ppo_procgen_bae.keep_freed_memory()
+    torch.set_num_threads(1)
     torch.manual_seed(0)
     agent = ppo_procgen_bae.Agent(15).to(memory_format=torch.channels_last)
     batch = torch.randint(0, 256, (images, 64, 64, 3), dtype=torch.uint8)
-    rates = {"float32": [], "bf16": []}
-    for _ in range(rounds + 1):  # the first round warms up
-        for precision in rates:
+    rates = {precision: [] for precision in precisions}
+    for _ in range(2):  # the first pass warms up
+        for precision in precisions:
             start = time.perf_counter()
             with torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16"):
                 logits, value = agent(batch)
                 loss = logits.float().logsumexp(-1).mean() + value.float().square().mean()
             loss.backward()
             rates[precision].append(images / (time.perf_counter() - start))
-    return {precision: statistics.median(r[1:]) for precision, r in rates.items()}
+    print("RESULT " + json.dumps({precision: r[1:] for precision, r in rates.items()}))
+
+
+def cnn_forward_flop():
+    """FLOP of one image's forward pass through the IMPALA CNN's convolutions and linear layers (2 per MAC)."""
+    import torch
+
+    import ppo_procgen_bae
+
+    agent, flop = ppo_procgen_bae.Agent(15), []
+
+    def count(layer, inputs, output):
+        kernel = layer.weight[0].numel()  # in_channels x kernel height x width, or in_features
+        flop.append(2 * kernel * output.numel())
+
+    for layer in agent.modules():
+        if isinstance(layer, (torch.nn.Conv2d, torch.nn.Linear)):
+            layer.register_forward_hook(count)
+    with torch.no_grad():
+        agent(torch.zeros((1, 64, 64, 3), dtype=torch.uint8))
+    return sum(flop)
+
+
+def matmul_gflops(precision, repeats=5):
+    """(GFLOP/s, size): the machine's one-thread speed on a size x size matmul in `precision`, median of
+    `repeats`; 2048 unless one product of a smaller size already takes over a second (emulated bf16)."""
+    import time
+
+    import torch
+
+    torch.set_num_threads(1)
+    dtype = torch.bfloat16 if precision == "bf16" else torch.float32
+    for size in (256, 512, 1024, 2048):
+        a, b = torch.randn(size, size, dtype=dtype), torch.randn(size, size, dtype=dtype)
+        start = time.perf_counter()
+        a @ b
+        if time.perf_counter() - start > 1.0:
+            break
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        a @ b
+        times.append(time.perf_counter() - start)
+    return 2 * size**3 / statistics.median(times) / 1e9, size
+
+
+def cnn_pass(args):
+    """The CNN's images/s, GFLOP/s and share of the matmul limit per precision, for this checkout and, with
+    --baseline, for another one, their processes interleaved round by round."""
+    codes = {"this checkout": ROOT} | ({"baseline": os.path.abspath(args.baseline)} if args.baseline else {})
+    rates = {(name, p): [] for name in codes for p in args.precisions}
+    for _ in range(args.rounds):
+        for name, code in codes.items():
+            flags = [code, ",".join(args.precisions), str(args.images)]
+            out = subprocess.run(
+                [sys.executable, __file__, "--cnn-child", *flags], check=True, capture_output=True, text=True
+            ).stdout
+            for precision, r in json.loads(out.rsplit("RESULT ", 1)[1]).items():
+                rates[name, precision] += r
+    gflop = 3 * cnn_forward_flop() / 1e9  # forward and backward: about 3x the forward (two products per layer)
+    limits = {p: matmul_gflops(p) for p in args.precisions}
+    print(f"IMPALA CNN: {gflop / 3 * 1e3:.1f} MFLOP forward per image; one thread, {args.images} images per pass")
+    for precision in args.precisions:
+        limit, size = limits[precision]
+        print(f"{precision}: {size}x{size} matmul {limit:.1f} GFLOP/s")
+        for name in codes:
+            rate = statistics.median(rates[name, precision])
+            runs = ", ".join(f"{r:.0f}" for r in rates[name, precision])
+            print(
+                f"  {name:13s} {rate:6.1f} images/s ({runs}), {rate * gflop:5.1f} GFLOP/s, "
+                f"{rate * gflop / limit:.2f} of the matmul's"
+            )
+        if args.baseline:
+            new, old = (statistics.median(rates[name, precision]) for name in codes)
+            print(f"  this checkout / baseline: {new / old:.2f}x")
+    if {"float32", "bf16"} <= set(args.precisions):
+        bf16, fp32 = (statistics.median(rates["this checkout", p]) for p in ("bf16", "float32"))
+        print(f"bf16 / float32 (this checkout): {bf16 / fp32:.2f}x")
 
 
 def cpu_line():
@@ -116,6 +202,9 @@ def cpu_line():
 def main():
     if sys.argv[1:2] == ["--child"]:
         return child(sys.argv[2:])
+    if sys.argv[1:2] == ["--cnn-child"]:
+        code, precisions, images = sys.argv[2:5]
+        return cnn_child(code, precisions.split(","), int(images))
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--updates", type=int, default=1, help="updates (of 64 x 256 steps) per run")
     p.add_argument(
@@ -138,18 +227,23 @@ def main():
         action="store_true",
         help="time only gradient clipping and the Adam step, torch's defaults against fused/foreach",
     )
-    p.add_argument("--cnn-pass", action="store_true", help="time only the CNN's forward and backward, float32 and bf16")
-    p.add_argument("--images", type=int, default=128, help="--cnn-pass: images per forward and backward")
+    p.add_argument(
+        "--cnn-pass",
+        action="store_true",
+        help="time only the CNN's forward and backward per precision, with its share of the matmul's GFLOP/s",
+    )
+    p.add_argument(
+        "--images", type=int, default=512, help="--cnn-pass: images per forward and backward (the update's chunk)"
+    )
+    p.add_argument("--baseline", metavar="CHECKOUT", help="--cnn-pass: also time this checkout's CNN, interleaved")
     args, extra = p.parse_known_args()
     if args.rounds <= 0 or args.updates <= 0 or args.images <= 0:
         p.error("--rounds, --updates and --images must be positive")
     print(cpu_line(), flush=True)
+    if args.baseline and not os.path.isfile(os.path.join(args.baseline, "ppo_procgen_bae.py")):
+        p.error(f"--baseline {args.baseline}: no ppo_procgen_bae.py there")
     if args.cnn_pass:
-        rates = time_cnn_passes(args.rounds, args.images)
-        for precision, rate in rates.items():
-            print(f"{precision:8s} {rate:6.1f} images/s ({args.images} images, fwd + bwd, median of {args.rounds})")
-        print(f"bf16 / float32: {rates['bf16'] / rates['float32']:.2f}x")
-        return
+        return cnn_pass(args)
     if args.optimizer_step:
         for name, ms in time_optimizer_steps(args.rounds).items():
             print(f"{name:26s} {ms:6.2f} ms per step (clip + Adam, median of {args.rounds} interleaved rounds)")

@@ -2,6 +2,8 @@
 
 import math
 import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -279,3 +281,66 @@ def test_chunk_defaults_depend_on_the_device():
     assert ppo_procgen_bae.chunk_sizes(default, cuda) == (2048, default.minibatch_size) == (2048, 2048)
     given = ppo_procgen_bae.parse_args(["--bae-chunk", "500", "--update-chunk", "100"])
     assert ppo_procgen_bae.chunk_sizes(given, cpu) == ppo_procgen_bae.chunk_sizes(given, cuda) == (500, 100)
+
+
+class PlainImpalaCNN(torch.nn.Module):
+    """The IMPALA CNN written plainly, every op out of place: the reference for the agent's in-place forms."""
+
+    def __init__(self, agent):
+        super().__init__()
+        self.agent = agent
+
+    def forward(self, images):
+        x = images.permute(0, 3, 1, 2).float() / 255.0
+        for seq in self.agent.network[:3]:
+            x = torch.nn.functional.max_pool2d(seq.conv(x), kernel_size=3, stride=2, padding=1)
+            for block in (seq.res0, seq.res1):
+                x = x + block.conv1(torch.relu(block.conv0(torch.relu(x))))
+        hidden = torch.relu(self.agent.network[5](torch.relu(x.flatten(1))))
+        return self.agent.actor(hidden).float(), self.agent.critic(hidden).squeeze(-1).float()
+
+
+@pytest.mark.parametrize("bf16", [False, True])
+def test_the_agent_computes_the_plain_cnns_outputs_and_gradients_bit_for_bit(bf16):
+    torch.manual_seed(0)
+    agent = ppo_procgen_bae.Agent(15).to(memory_format=torch.channels_last)
+    images = torch.randint(0, 256, (8, 64, 64, 3), dtype=torch.uint8)
+    results = []
+    for model in (agent, PlainImpalaCNN(agent)):
+        agent.zero_grad()
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            logits, values = model(images)
+        (logits.logsumexp(-1).mean() + values.square().mean()).backward()
+        results.append([logits, values, *(p.grad.clone() for p in agent.parameters())])
+    assert len(results[0]) == 2 + len(list(agent.parameters()))
+    for new, plain in zip(*results):
+        assert torch.equal(new, plain)
+
+
+FAULTS_OF_REALLOCATING = """
+import resource, sys, torch, ppo_procgen_bae
+
+def faults_of_reallocating():  # minor page faults of four 64 MB tensors, each made after the last is freed
+    torch.ones(64, 2**20, dtype=torch.uint8)
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    for _ in range(4):
+        torch.ones(64, 2**20, dtype=torch.uint8)
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
+
+default = faults_of_reallocating()
+ppo_procgen_bae.keep_freed_memory()
+faults_of_reallocating()
+print(default, faults_of_reallocating())
+"""
+
+
+@pytest.mark.skipif(ppo_procgen_bae.platform.libc_ver()[0] != "glibc", reason="mallopt is glibc's")
+def test_freed_memory_stays_in_the_heap_so_large_tensors_are_not_paged_in_again():
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    out = subprocess.run(
+        [sys.executable, "-c", FAULTS_OF_REALLOCATING], cwd=root, capture_output=True, text=True, check=True
+    )
+    default, kept = map(int, out.stdout.split())
+    pages = 4 * 64 * 2**20 // os.sysconf("SC_PAGE_SIZE")
+    assert default >= pages // 2  # glibc maps and unmaps each one: its pages are faulted in anew
+    assert kept < pages // 20
