@@ -106,8 +106,10 @@ def logged_scalars(script, flags, method, code=ROOT, env=None):
     }
 
 
-def differences(recorded, logged):
-    """What differs between two {tag: [[step, value], ...]}, one line each (empty when they agree)."""
+def differences(recorded, logged, exact=False):
+    """What differs between two {tag: [[step, value], ...]}, one line each (empty when they agree); within the
+    record's tolerance, or bit for bit if `exact`."""
+    rtol, atol = (0.0, 0.0) if exact else (RTOL, ATOL)
     missing = sorted(recorded.keys() - logged.keys())  # a tag logged beyond the record is new, not a change
     lines = [f"tags: recorded {sorted(recorded)}, logged {sorted(logged)}; missing {missing}"] if missing else []
     for tag in sorted(recorded.keys() & logged.keys()):
@@ -118,7 +120,7 @@ def differences(recorded, logged):
         lines += [
             f"{tag} at step {s}: {a!r} -> {b!r}"
             for (s, a), (_, b) in zip(old, new)
-            if not math.isclose(a, b, rel_tol=RTOL, abs_tol=ATOL)
+            if not math.isclose(a, b, rel_tol=rtol, abs_tol=atol)
         ]
     return lines
 
@@ -146,6 +148,8 @@ def test_the_comparison_sees_a_change_past_the_tolerance():
     assert differences(near_zero, {"losses/explained_variance": [[64, 1e-4 + 1.5e-6]]}) == []
     assert len(differences(near_zero, {"losses/explained_variance": [[64, 1e-4 + 3e-6]]})) == 1
     assert "steps" in differences(record, {**record, "charts/episodic_return": [[101, 3.0]]})[0]
+    nudged = {**record, "losses/value_loss": [[64, 0.5 * (1 + 1e-7)], [128, 0.25]]}
+    assert differences(record, nudged) == [] and len(differences(record, nudged, exact=True)) == 1
 
 
 def main():
@@ -160,13 +164,14 @@ def main():
     )
     p.add_argument("--code", default=ROOT, help="the checkout whose scripts record (default: this one)")
     p.add_argument("--scripts", nargs="+", default=sorted(CONFIGS), choices=sorted(CONFIGS))
+    p.add_argument("--exact", action="store_true", help="--compare: bit for bit, not within the record's tolerance")
     args = p.parse_args()
     if args.compare:
         for name in args.scripts:
             script, flags = CONFIGS[name]
             for method in METHODS:
                 old, new = (logged_scalars(script, flags, method, code) for code in args.compare)
-                lines = differences(old, {tag: events for tag, events in new.items() if tag in old})
+                lines = differences(old, {tag: events for tag, events in new.items() if tag in old}, args.exact)
                 print(f"{name} {method}: " + (f"{len(lines)} differences, first: {lines[0]}" if lines else "equal"))
         return
     record = {}
