@@ -78,14 +78,31 @@ def bae(rewards, values, dones, next_value, next_done, gamma: float, gae_lambda:
     return gae(rewards, values.mean(0), dones, next_value.mean(0), next_done, gamma, gae_lambda)
 
 
-def bae_diagnostics(rewards, values, dones, next_value, next_done, gamma: float, gae_lambda: float):
+def advantages_and_targets(rewards, value_sets, dones, next_done, gamma: float, gae_lambda: float, value_target="mean"):
+    """Advantages and value targets [T, N] (Algorithm 1, line 10) from value_sets [M+1, T+1, N]: the values of
+    the clean observations first, then those of M augmented copies; M = 0 is GAE, bit for bit.
+
+    value_target: ``mean`` = A + mean_i V_i, ``clean`` = A + V_0, ``original`` = A_GAE + mean_i V_i (the
+    authors' code); all three are GAE's A + V_0 at M = 0.
+    """
+    values, next_values = value_sets[:, :-1], value_sets[:, -1]
+    advantages = bae(rewards, values, dones, next_values, next_done, gamma, gae_lambda)
+    if value_target == "clean":
+        return advantages, advantages + values[0]
+    if value_target == "original":
+        return advantages, gae(rewards, values[0], dones, next_values[0], next_done, gamma, gae_lambda) + values.mean(0)
+    return advantages, advantages + values.mean(0)
+
+
+def bae_diagnostics(rewards, value_sets, dones, next_done, gamma: float, gae_lambda: float):
     """How far BAE moves one rollout's advantages from GAE's on the clean values (both before normalisation).
 
-    Arguments as for ``bae``. Returns 0-dim tensors: ``value_gap``, the mean |V(f(s)) - V(s)| over the M
-    copies; ``advantage_distance``, ||A_BAE - A_GAE|| / ||A_GAE|| (L2 over the rollout);
+    Arguments as for ``advantages_and_targets``. Returns 0-dim tensors: ``value_gap``, the mean |V(f(s)) - V(s)|
+    over the M copies; ``advantage_distance``, ||A_BAE - A_GAE|| / ||A_GAE|| (L2 over the rollout);
     ``advantage_correlation``, their Pearson correlation; ``advantage_sign_flips``, the share of steps whose
     two advantages differ in sign.
     """
+    values, next_value = value_sets[:, :-1], value_sets[:, -1]
     a_gae = gae(rewards, values[0], dones, next_value[0], next_done, gamma, gae_lambda).reshape(-1)
     a_bae = bae(rewards, values, dones, next_value, next_done, gamma, gae_lambda).reshape(-1)
     centred = torch.stack((a_gae - a_gae.mean(), a_bae - a_bae.mean()))

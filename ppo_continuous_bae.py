@@ -2,8 +2,8 @@
 
 One file. The RL first, in the order it runs: the agent, the rollout's values and advantages, the PPO update,
 then main(), the training loop; after it the plumbing that serves them: arguments, environments, checkpoints,
-logging. ``--method`` changes four functions, at the places marked ``[method]``: rollout_value_sets (BAE's
-augmented values), advantages_and_returns (BAE's advantages and value targets), epoch_batch (RAD's and DrAC's
+logging. ``--method`` changes the code at the four places marked ``[method]``: rollout_value_sets (BAE's
+augmented values), the advantages (advantage.advantages_and_targets), epoch_batch (RAD's and DrAC's
 augmented batch) and ppo_loss (DrAC's regulariser); see README.md.
 """
 
@@ -45,7 +45,7 @@ with warnings.catch_warnings():  # torch.compile imports it; its ScriptModules p
     import torch.utils.mkldnn  # noqa: F401
 
 import augmentations
-from advantage import bae, bae_diagnostics, gae
+from advantage import advantages_and_targets, bae_diagnostics
 
 PROG = "ppo_continuous_bae.py"
 METHODS = ("gae", "bae", "rad", "drac")  # a new method: its name here, its code at each [method]
@@ -131,23 +131,6 @@ def rollout_value_sets(agent, clean, args, augment, aug_generator):
     copies = augment(clean.expand(args.bae_num_augs, -1, -1, -1).reshape(-1, obs_dim), aug_generator)
     value_sets = agent.get_value(torch.cat((clean.reshape(-1, obs_dim), copies)))
     return value_sets.reshape(1 + args.bae_num_augs, T1, N)
-
-
-def advantages_and_returns(args, rewards, value_sets, dones, last_done):
-    """Advantages and value targets [T, N] (Algorithm 1, line 10) from value_sets [M+1, T+1, N], the
-    clean values first and, for BAE, those of the M augmented copies after them."""
-    values, next_value = value_sets[0, :-1], value_sets[0, -1]
-    if args.method != "bae":
-        advantages = gae(rewards, values, dones, next_value, last_done, args.gamma, args.gae_lambda)
-        return advantages, advantages + values
-    # [method] BAE: Eq. 3-5 over the M+1 value sets; the value target by --bae-value-target.
-    advantages = bae(rewards, value_sets[:, :-1], dones, value_sets[:, -1], last_done, args.gamma, args.gae_lambda)
-    if args.bae_value_target == "mean":
-        return advantages, advantages + value_sets[:, :-1].mean(0)
-    if args.bae_value_target == "clean":
-        return advantages, advantages + values
-    gae_advantages = gae(rewards, values, dones, next_value, last_done, args.gamma, args.gae_lambda)
-    return advantages, gae_advantages + value_sets[:, :-1].mean(0)
 
 
 # PPO update, one minibatch: loss, gradients, gradient clipping and Adam in one function, so that torch.compile
@@ -330,8 +313,13 @@ def main(argv=None):
                 logprobs = agent.get_dist(obs).log_prob(actions).sum(-1)
                 clean = torch.cat((obs, torch.as_tensor(next_obs, device=device)[None]))  # [T+1, N, D]
                 value_sets = rollout_value_sets(agent, clean, args, augment, aug_generator)  # [M+1, T+1, N]
-                advantages, returns = advantages_and_returns(args, rewards, value_sets, dones, next_done)
-                bae_stats = bae_stats_of(args, rewards, value_sets, dones, next_done)
+                # [method] BAE: Eq. 3-5 over the M+1 value sets (GAE: the clean one alone)
+                advantages, returns = advantages_and_targets(
+                    rewards, value_sets, dones, next_done, args.gamma, args.gae_lambda, args.bae_value_target
+                )
+                bae_stats = {}  # [method] BAE: how far its copies move its values and advantages from GAE's
+                if args.method == "bae":
+                    bae_stats = bae_diagnostics(rewards, value_sets, dones, next_done, args.gamma, args.gae_lambda)
 
             batch = {
                 "obs": obs.reshape(-1, obs_dim),
@@ -1119,15 +1107,6 @@ def log_episodes(writer, infos, global_step, recent_returns=None, prefix="charts
             recent_returns.append(infos["episode"]["r"][i])
         writer.add_scalar(f"{prefix}episodic_return", infos["episode"]["r"][i], global_step)
         writer.add_scalar(f"{prefix}episodic_length", infos["episode"]["l"][i], global_step)
-
-
-def bae_stats_of(args, rewards, value_sets, dones, last_done):
-    """BAE: how far its copies' values and its advantages are from GAE's (advantage.bae_diagnostics)."""
-    if args.method != "bae":
-        return {}
-    return bae_diagnostics(
-        rewards, value_sets[:, :-1], dones, value_sets[:, -1], last_done, args.gamma, args.gae_lambda
-    )
 
 
 def update_scalars(lr, sps, stats, clipfracs, values, returns, bae_stats):

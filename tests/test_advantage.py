@@ -102,7 +102,8 @@ def test_bae_diagnostics_match_a_direct_computation(M):
         [reference_gae(rewards, values[i], dones, next_value[i], next_done, 0.99, 0.95).numpy() for i in range(M + 1)],
         axis=0,
     ).ravel()
-    got = {k: v.item() for k, v in bae_diagnostics(rewards, values, dones, next_value, next_done, 0.99, 0.95).items()}
+    value_sets = torch.cat((values, next_value[:, None]), 1)  # [M+1, T+1, N]
+    got = {k: v.item() for k, v in bae_diagnostics(rewards, value_sets, dones, next_done, 0.99, 0.95).items()}
     assert got["value_gap"] == pytest.approx(np.abs(values[1:].numpy() - values[0].numpy()).mean(), rel=1e-12)
     assert got["advantage_distance"] == pytest.approx(np.linalg.norm(a_bae - a_gae) / np.linalg.norm(a_gae), rel=1e-9)
     assert got["advantage_correlation"] == pytest.approx(np.corrcoef(a_gae, a_bae)[0, 1], rel=1e-9)
@@ -112,7 +113,8 @@ def test_bae_diagnostics_match_a_direct_computation(M):
 
 def test_bae_diagnostics_of_identical_copies_show_no_change():
     rewards, values, dones, next_value, next_done = rollout(30, 3, seed=4)
-    stats = bae_diagnostics(rewards, values.expand(2, -1, -1), dones, next_value.expand(2, -1), next_done, 0.99, 0.95)
+    value_sets = torch.cat((values, next_value[None]))[None].expand(2, -1, -1)  # two identical sets [2, T+1, N]
+    stats = bae_diagnostics(rewards, value_sets, dones, next_done, 0.99, 0.95)
     assert stats["value_gap"] == 0 and stats["advantage_distance"] == 0 and stats["advantage_sign_flips"] == 0
     assert stats["advantage_correlation"].item() == pytest.approx(1.0, abs=1e-12)
 

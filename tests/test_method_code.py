@@ -1,5 +1,5 @@
 """The [method] code of both scripts on small inputs, against direct computations: advantages and value targets
-(advantages_and_returns) for every method and BAE value target, the values of BAE's augmented copies
+(advantage.advantages_and_targets) for GAE and every BAE value target, the values of BAE's augmented copies
 (rollout_value_sets) and Procgen's DrAC regularisers (ppo_loss)."""
 
 import pytest
@@ -9,6 +9,7 @@ from torch.distributions import Categorical
 import augmentations
 import ppo_continuous_bae
 import ppo_procgen_bae
+from advantage import advantages_and_targets, gae
 from test_advantage import reference_gae
 
 T, N, M, GAMMA, LAM = 6, 3, 2, 0.9, 0.8
@@ -27,19 +28,11 @@ def script_args(module, *flags):
     return module.parse_args([*flags, "--gamma", str(GAMMA), "--gae-lambda", str(LAM)])
 
 
-@pytest.mark.parametrize("module", [ppo_continuous_bae, ppo_procgen_bae], ids=["continuous", "procgen"])
-@pytest.mark.parametrize(
-    "method,target",
-    [("gae", None), ("rad", None), ("drac", None), ("bae", "mean"), ("bae", "clean"), ("bae", "original")],
-)
-def test_advantages_and_value_targets_are_the_papers_formulas(module, method, target):
-    """GAE: A = GAE(V_0), target A + V_0. BAE (Eq. 3-5): A = mean_i GAE(V_i) over the clean values and the M
-    augmented ones; targets mean: A + mean_i V_i, clean: A + V_0, original: GAE(V_0) + mean_i V_i."""
+@pytest.mark.parametrize("target", ["mean", "clean", "original"])
+def test_advantages_and_value_targets_are_the_papers_formulas(target):
+    """BAE (Eq. 3-5): A = mean_i GAE(V_i) over the clean values and the M augmented ones; targets mean:
+    A + mean_i V_i, clean: A + V_0, original: GAE(V_0) + mean_i V_i. GAE (one value set): A = GAE(V_0), A + V_0."""
     rewards, value_sets, dones, last_done = small_rollout()
-    flags = ["--method", method] + (["--bae-value-target", target] if target else [])
-    args = script_args(module, *flags)
-    sets = value_sets if method == "bae" else value_sets[:1]  # the other methods value the clean rollout only
-    advantages, returns = module.advantages_and_returns(args, rewards, sets, dones, last_done)
 
     def gae_of(values):  # one value set [T+1, N] through the textbook loop
         return reference_gae(rewards, values[:-1], dones, values[-1], last_done, GAMMA, LAM)
@@ -47,14 +40,18 @@ def test_advantages_and_value_targets_are_the_papers_formulas(module, method, ta
     clean_gae, mean_values = gae_of(value_sets[0]), value_sets[:, :-1].mean(0)
     bae = torch.stack([gae_of(values) for values in value_sets]).mean(0)
     expected = {
-        None: (clean_gae, clean_gae + value_sets[0, :-1]),
         "mean": (bae, bae + mean_values),
         "clean": (bae, bae + value_sets[0, :-1]),
         "original": (bae, clean_gae + mean_values),
     }[target]
-    torch.testing.assert_close(advantages, expected[0], rtol=1e-12, atol=1e-12)
-    torch.testing.assert_close(returns, expected[1], rtol=1e-12, atol=1e-12)
-    assert advantages.shape == returns.shape == (T, N)
+    got = advantages_and_targets(rewards, value_sets, dones, last_done, GAMMA, LAM, target)
+    for value, want in zip(got, expected):
+        torch.testing.assert_close(value, want, rtol=1e-12, atol=1e-12)
+        assert value.shape == (T, N)
+    advantages, returns = advantages_and_targets(rewards, value_sets[:1], dones, last_done, GAMMA, LAM, target)
+    gae_advantages = gae(rewards, value_sets[0, :-1], dones, value_sets[0, -1], last_done, GAMMA, LAM)
+    assert torch.equal(advantages, gae_advantages) and torch.equal(returns, gae_advantages + value_sets[0, :-1])
+    torch.testing.assert_close(advantages, clean_gae, rtol=1e-12, atol=1e-12)
 
 
 def test_continuous_bae_values_the_clean_rollout_and_m_augmented_copies():
