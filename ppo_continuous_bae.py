@@ -17,8 +17,6 @@ import importlib
 import importlib.util
 import io
 import os
-import pickle
-import pickletools
 import platform
 import random
 import re
@@ -866,27 +864,6 @@ def save_atomically(obj, path, on_failure=""):
         raise SystemExit(f"{PROG}: error: could not write {path}: {e.strerror}{on_failure}") from None
 
 
-def names_a_callable(path):
-    """Whether the pickle of a file (torch's zip format, or a bare or legacy pickle), read as far as it parses,
-    names a callable to import: what a file that runs code on load must do."""
-    ops = set()
-    try:
-        if zipfile.is_zipfile(path):
-            with zipfile.ZipFile(path) as archive:
-                data = archive.read(next(n for n in archive.namelist() if n.endswith("data.pkl")))
-        else:
-            with open(path, "rb") as f:
-                data = f.read()
-        start = 0
-        while start < len(data):  # torch's legacy format is several pickles in a row, then raw storage bytes
-            for op, _, position in pickletools.genops(data[start:]):
-                ops.add(op.name)
-            start += position + 1
-    except Exception:  # read up to where it stops parsing
-        pass
-    return bool({"GLOBAL", "STACK_GLOBAL", "INST", "OBJ"} & ops)
-
-
 def load_checkpoint(path):
     """A checkpoint or model file, loaded without running code (weights_only); bad ones raise CheckpointError
     with what the file is and what to pass instead."""
@@ -906,9 +883,10 @@ def load_checkpoint(path):
             warnings.simplefilter("ignore")  # torch's warnings about a refused file: the line below says it
             saved = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:
-        if isinstance(e, pickle.UnpicklingError) and ("Unsupported global" in str(e) or names_a_callable(path)):
+        unsafe = re.search(r"unsupported global:? (?:GLOBAL )?(\S+)", str(e), re.IGNORECASE)  # torch names it
+        if unsafe:
             raise CheckpointError(
-                f"{path} holds objects other than tensors, numpy arrays and plain containers: "
+                f"{path} holds {unsafe[1]}, not only tensors, numpy arrays and plain containers: "
                 "refused, loading it could run code"
             ) from None
         raise CheckpointError(f"checkpoint {path} is truncated or corrupt ({type(e).__name__})") from None

@@ -34,6 +34,7 @@ def test_a_file_carrying_a_pickled_payload_is_refused_and_runs_nothing(tmp_path,
     with pytest.raises(Exception) as error:
         load(str(path))
     assert error.type.__name__ == "CheckpointError" and "refused, loading it could run code" in str(error.value)
+    assert f"{path} holds posix.system, not only tensors" in str(error.value)  # the callable torch refused
     assert not marker.exists()
     assert not [w for w in recwarn if "weights_only" in str(w.message)]  # our line says it; torch's stays off
 
@@ -46,7 +47,7 @@ def test_evaluate_refuses_a_payload_with_one_error_line(tmp_path):
     )
     assert result.returncode == 2 and not marker.exists()
     assert result.stderr.strip().splitlines() == [
-        f"evaluate.py: error: {path} holds objects other than tensors, numpy arrays and plain containers: "
+        f"evaluate.py: error: {path} holds posix.system, not only tensors, numpy arrays and plain containers: "
         "refused, loading it could run code"
     ]
 
