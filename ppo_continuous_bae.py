@@ -329,21 +329,20 @@ def main(argv=None):
             }
 
             # PPO update
-            clipfracs = []
+            minibatch_stats = []
             for epoch in range(args.update_epochs):
                 b_inds = torch.randperm(args.batch_size, device=device)
                 epoch_data = epoch_batch(batch, args, augment, aug_generator)
                 for start in range(0, args.batch_size, args.minibatch_size):
                     mb_inds = b_inds[start : start + args.minibatch_size]
                     stats = step_fn(agent, adam_state, learning_rate, epoch_data, mb_inds, args)
-                    check_loss(stats, iteration, run.last_checkpoint)
-                    clipfracs.append(stats["clipfrac"])
+                    minibatch_stats.append(stats)
                 if args.target_kl is not None and stats["approx_kl"] > args.target_kl:
                     break
-            check_parameters(agent, iteration, run.last_checkpoint)
+            check_finite(minibatch_stats, agent, iteration, run.last_checkpoint)
 
             sps = int((global_step - start_step) / (time.time() - start_time))
-            scalars = update_scalars(lr, sps, stats, clipfracs, value_sets[0, :-1], returns, bae_stats)
+            scalars = update_scalars(lr, sps, minibatch_stats, value_sets[0, :-1], returns, bae_stats)
             video = lambda: (render_env, video_policy(agent, envs, args.seed, iteration))  # noqa: E731
             state = lambda: checkpoint_state(args, iteration, global_step, stateful, generators)  # noqa: E731
             if run.end_update(iteration, global_step, scalars, recent_returns, video, state):
@@ -1087,12 +1086,14 @@ def log_episodes(writer, infos, global_step, recent_returns=None, prefix="charts
         writer.add_scalar(f"{prefix}episodic_length", infos["episode"]["l"][i], global_step)
 
 
-def update_scalars(lr, sps, stats, clipfracs, values, returns, bae_stats):
-    """One update's scalars under CleanRL's names: {tag: value}; the device's scalars cross to the host at once."""
+def update_scalars(lr, sps, minibatch_stats, values, returns, bae_stats):
+    """One update's scalars under CleanRL's names: {tag: value}, the losses of its last minibatch and the mean
+    clipfrac of all; the device's scalars cross to the host at once."""
+    stats = minibatch_stats[-1]
     losses = ("value_loss", "policy_loss", "entropy", "old_approx_kl", "approx_kl", "drac_policy_reg", "drac_value_reg")
     on_device = {f"charts/bae_{name}": value for name, value in bae_stats.items()}
     on_device |= {f"losses/{name}": stats[name] for name in losses if name in stats}
-    on_device["losses/clipfrac"] = torch.stack(clipfracs).mean()
+    on_device["losses/clipfrac"] = torch.stack([mb["clipfrac"] for mb in minibatch_stats]).mean()
     scalars = dict(zip(on_device, torch.stack([value.float() for value in on_device.values()]).tolist()))
     y_pred, y_true = values.reshape(-1).cpu().numpy(), returns.reshape(-1).cpu().numpy()
     var_y = np.var(y_true)
@@ -1178,22 +1179,19 @@ class RunOutputs:
             sys.exit(128 + self.stop_signal[0])
 
 
-def check_loss(stats, iteration, last_checkpoint):
-    """Stop, naming the non-finite terms, when a minibatch's loss is not finite (one host sync per minibatch)."""
-    if not torch.isfinite(stats["loss"]):
-        bad = [name for name, value in stats.items() if name != "loss" and not torch.isfinite(value)]
-        raise SystemExit(
-            f"{PROG}: error: non-finite {', '.join(bad) or 'loss (every term finite)'} at update {iteration}; "
-            f"stopped, last good checkpoint: {last_checkpoint}"
-        )
-
-
-def check_parameters(agent, iteration, last_checkpoint):
-    if not all(torch.isfinite(param).all() for param in agent.parameters()):
-        raise SystemExit(
-            f"{PROG}: error: non-finite parameters after update {iteration}; "
-            f"stopped, last good checkpoint: {last_checkpoint}"
-        )
+def check_finite(minibatch_stats, agent, iteration, last_checkpoint):
+    """Stop when an update's loss or parameters are not finite, naming the non-finite terms of its first bad
+    minibatch: one host sync per update."""
+    losses = torch.stack([stats["loss"] for stats in minibatch_stats])
+    if torch.isfinite(losses).all() & torch.stack([torch.isfinite(p).all() for p in agent.parameters()]).all():
+        return
+    bad_stats = next((stats for stats in minibatch_stats if not torch.isfinite(stats["loss"])), None)
+    if bad_stats is None:
+        what = f"parameters after update {iteration}"
+    else:
+        bad = [name for name, value in bad_stats.items() if name != "loss" and not torch.isfinite(value)]
+        what = f"{', '.join(bad) or 'loss (every term finite)'} at update {iteration}"
+    raise SystemExit(f"{PROG}: error: non-finite {what}; stopped, last good checkpoint: {last_checkpoint}")
 
 
 def main_with_full_disk_in_one_line(argv=None):

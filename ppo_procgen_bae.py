@@ -319,17 +319,16 @@ def main(argv=None):
             }
 
             # PPO update
-            clipfracs = []
+            minibatch_stats = []
             for epoch in range(args.update_epochs):
                 b_inds = torch.randperm(args.batch_size, device=device)
                 for start in range(0, args.batch_size, args.minibatch_size):
                     mb_inds = b_inds[start : start + args.minibatch_size]
                     stats = minibatch_step(agent, optimizer, batch, mb_inds, args, augment, aug_generator, autocast)
-                    check_loss(stats, iteration, run.last_checkpoint)
-                    clipfracs.append(stats["clipfrac"])
+                    minibatch_stats.append(stats)
                 if args.target_kl is not None and stats["approx_kl"] > args.target_kl:
                     break
-            check_parameters(agent, iteration, run.last_checkpoint)
+            check_finite(minibatch_stats, agent, iteration, run.last_checkpoint)
 
             # Generalisation: the test levels, every --eval-every updates and after the last. The checkpoint keeps
             # the test episodes from before that extra evaluation: a run continued past it plays on as a longer run.
@@ -339,7 +338,7 @@ def main(argv=None):
                 test_obs = evaluate_test_levels(agent, test_envs, test_obs, args, run.writer, global_step, autocast)
 
             sps = int((global_step - start_step) / (time.time() - start_time))
-            scalars = update_scalars(lr, sps, stats, clipfracs, value_sets[0, :-1], returns, bae_stats)
+            scalars = update_scalars(lr, sps, minibatch_stats, value_sets[0, :-1], returns, bae_stats)
             scalars["charts/bf16"] = float(args.bf16)  # the precision of this update (a resume may change it)
             video = lambda: video_episode(agent, args, iteration, autocast)  # noqa: E731
 
@@ -1130,12 +1129,14 @@ def log_episodes(writer, infos, global_step, recent_returns=None, prefix="charts
         writer.add_scalar(f"{prefix}episodic_length", infos["episode"]["l"][i], global_step)
 
 
-def update_scalars(lr, sps, stats, clipfracs, values, returns, bae_stats):
-    """One update's scalars under CleanRL's names: {tag: value}; the device's scalars cross to the host at once."""
+def update_scalars(lr, sps, minibatch_stats, values, returns, bae_stats):
+    """One update's scalars under CleanRL's names: {tag: value}, the losses of its last minibatch and the mean
+    clipfrac of all; the device's scalars cross to the host at once."""
+    stats = minibatch_stats[-1]
     losses = ("value_loss", "policy_loss", "entropy", "old_approx_kl", "approx_kl", "drac_policy_reg", "drac_value_reg")
     on_device = {f"charts/bae_{name}": value for name, value in bae_stats.items()}
     on_device |= {f"losses/{name}": stats[name] for name in losses if name in stats}
-    on_device["losses/clipfrac"] = torch.stack(clipfracs).mean()
+    on_device["losses/clipfrac"] = torch.stack([mb["clipfrac"] for mb in minibatch_stats]).mean()
     scalars = dict(zip(on_device, torch.stack([value.float() for value in on_device.values()]).tolist()))
     y_pred, y_true = values.reshape(-1).cpu().numpy(), returns.reshape(-1).cpu().numpy()
     var_y = np.var(y_true)
@@ -1221,22 +1222,19 @@ class RunOutputs:
             sys.exit(128 + self.stop_signal[0])
 
 
-def check_loss(stats, iteration, last_checkpoint):
-    """Stop, naming the non-finite terms, when a minibatch's loss is not finite (one host sync per minibatch)."""
-    if not torch.isfinite(stats["loss"]):
-        bad = [name for name, value in stats.items() if name != "loss" and not torch.isfinite(value)]
-        raise SystemExit(
-            f"{PROG}: error: non-finite {', '.join(bad) or 'loss (every term finite)'} at update {iteration}; "
-            f"stopped, last good checkpoint: {last_checkpoint}"
-        )
-
-
-def check_parameters(agent, iteration, last_checkpoint):
-    if not all(torch.isfinite(param).all() for param in agent.parameters()):
-        raise SystemExit(
-            f"{PROG}: error: non-finite parameters after update {iteration}; "
-            f"stopped, last good checkpoint: {last_checkpoint}"
-        )
+def check_finite(minibatch_stats, agent, iteration, last_checkpoint):
+    """Stop when an update's loss or parameters are not finite, naming the non-finite terms of its first bad
+    minibatch: one host sync per update."""
+    losses = torch.stack([stats["loss"] for stats in minibatch_stats])
+    if torch.isfinite(losses).all() & torch.stack([torch.isfinite(p).all() for p in agent.parameters()]).all():
+        return
+    bad_stats = next((stats for stats in minibatch_stats if not torch.isfinite(stats["loss"])), None)
+    if bad_stats is None:
+        what = f"parameters after update {iteration}"
+    else:
+        bad = [name for name, value in bad_stats.items() if name != "loss" and not torch.isfinite(value)]
+        what = f"{', '.join(bad) or 'loss (every term finite)'} at update {iteration}"
+    raise SystemExit(f"{PROG}: error: non-finite {what}; stopped, last good checkpoint: {last_checkpoint}")
 
 
 def main_with_full_disk_in_one_line(argv=None):

@@ -381,16 +381,23 @@ def test_the_import_torch_compile_makes_prints_no_deprecation_warnings():
 
 
 @pytest.mark.parametrize("module", ["ppo_continuous_bae", "ppo_procgen_bae"])
-def test_a_non_finite_loss_of_finite_terms_is_named_as_the_loss(module):
-    module = importlib.import_module(module)
-    stats = {"loss": torch.tensor(float("inf")), "value_loss": torch.tensor(1.0), "entropy": torch.tensor(2.0)}
+def test_an_updates_non_finite_loss_terms_or_parameters_are_named(module):
+    module, agent = importlib.import_module(module), torch.nn.Linear(2, 1)
+    finite = {"loss": torch.tensor(1.0), "value_loss": torch.tensor(1.0), "entropy": torch.tensor(2.0)}
+    module.check_finite([finite, finite], agent, 3, None)  # all finite: no stop
+    inf_loss = {**finite, "loss": torch.tensor(float("inf"))}
     with pytest.raises(SystemExit) as stop:
-        module.check_loss(stats, 3, "update_000002.pt")
+        module.check_finite([finite, inf_loss], agent, 3, "update_000002.pt")
     assert "non-finite loss (every term finite) at update 3; stopped, last good checkpoint" in str(stop.value.code)
-    stats["value_loss"] = torch.tensor(float("nan"))
+    nan_term = {**inf_loss, "value_loss": torch.tensor(float("nan"))}
     with pytest.raises(SystemExit) as stop:
-        module.check_loss(stats, 3, None)
+        module.check_finite([finite, nan_term, inf_loss], agent, 3, None)  # the first bad minibatch's terms
     assert "non-finite value_loss at update 3" in str(stop.value.code)
+    with torch.no_grad():
+        agent.weight[0, 1] = float("nan")
+    with pytest.raises(SystemExit) as stop:
+        module.check_finite([finite], agent, 3, None)
+    assert "non-finite parameters after update 3" in str(stop.value.code)
 
 
 def test_an_environment_without_continuous_actions_is_one_error_line_exit_2(tmp_path, capsys):
