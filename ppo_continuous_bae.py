@@ -54,6 +54,7 @@ RETURN_WINDOW = 20  # episodes whose mean return each update prints
 RESUMED_EPISODES = "the environments start fresh episodes"  # gymnasium cannot save a simulator's state
 RETURN_DECIMALS = 1
 SEED_RANGE = "[0, 4294967296)"  # numpy seeds are below 2**32
+TEST_SEED_OFFSET = 0  # no test environments: the derived seeds are --seed + env index and + update
 
 
 # Agent
@@ -550,9 +551,9 @@ def derive_sizes(p, args):
         p.error(f"a rollout of num-envs x num-steps = {args.batch_size} steps is more than {MAX_BATCH} can hold")
     args.minibatch_size = args.batch_size // args.num_minibatches
     args.num_iterations = args.total_timesteps // args.batch_size
-    end = int(Number(int, SEED_RANGE).high)  # the seeds derived from --seed: + env index, + update, + 10,000
-    if args.seed + args.num_envs + args.num_iterations + 10_000 >= end:
-        p.error(f"--seed {args.seed}: the seeds the run derives from it (seed + envs + updates + 10,000) reach {end}")
+    end = int(Number(int, SEED_RANGE).high)  # the seeds derived from --seed: + env index, + update, the test's
+    if args.seed + args.num_envs + args.num_iterations + TEST_SEED_OFFSET >= end:
+        p.error(f"--seed {args.seed}: the seeds the run derives from it (seed + envs + updates) reach {end}")
 
 
 def resolve_augmentation(p, args, kind, method_defaults):

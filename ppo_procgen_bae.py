@@ -49,6 +49,7 @@ RETURN_WINDOW = 100  # episodes whose mean return each update prints
 RETURN_DECIMALS = 2
 RESUMED_EPISODES = "the episodes in progress go on"  # procgen saves each game's state (env_state)
 SEED_RANGE = "[0, 1073741824)"  # procgen seeds are C ints; the test levels add 10,000
+TEST_SEED_OFFSET = 10_000  # the test levels' environments are seeded from --seed + 10,000
 GAMES = "bigfish bossfight caveflyer chaser climber coinrun dodgeball fruitbot heist jumper leaper maze miner ninja"
 GAMES = (*GAMES.split(), "plunder", "starpilot")
 MODES = ("easy", "hard", "extreme", "memory", "exploration")
@@ -246,7 +247,7 @@ def main(argv=None):
     print(f"precision: {'bf16' if args.bf16 else 'float32'} ({device.type}, native bf16: {native})")
     envs = make_train_envs(args, args.seed)  # a resumed run puts its saved episodes back (restore_episodes)
     reward_normalizer = envs.env  # ClipReward(NormalizeReward(...))
-    test_envs = make_test_envs(args, args.seed + 10_000)
+    test_envs = make_test_envs(args, args.seed + TEST_SEED_OFFSET)
     if args.capture_video:
         make_render_env(args, args.seed).close()  # before training: one error line if videos cannot be made
     agent = Agent(envs.single_action_space.n).to(device, memory_format=torch.channels_last)
@@ -585,9 +586,9 @@ def derive_sizes(p, args):
         p.error(f"a rollout of num-envs x num-steps = {args.batch_size} steps is more than {MAX_BATCH} can hold")
     args.minibatch_size = args.batch_size // args.num_minibatches
     args.num_iterations = args.total_timesteps // args.batch_size
-    end = int(Number(int, SEED_RANGE).high)  # the seeds derived from --seed: + env index, + update, + 10,000
-    if args.seed + args.num_envs + args.num_iterations + 10_000 >= end:
-        p.error(f"--seed {args.seed}: the seeds the run derives from it (seed + envs + updates + 10,000) reach {end}")
+    end = int(Number(int, SEED_RANGE).high)  # the seeds derived from --seed: + env index, + update, the test's
+    if args.seed + args.num_envs + args.num_iterations + TEST_SEED_OFFSET >= end:
+        p.error(f"--seed {args.seed}: the seeds the run derives from it (seed + envs + updates) reach {end}")
 
 
 def resolve_augmentation(p, args, kind, method_defaults):

@@ -21,6 +21,7 @@ MUST_DIFFER = {
     "RETURN_DECIMALS": "continuous returns are in the hundreds, Procgen's in units",
     "RESUMED_EPISODES": "a simulator's state cannot be saved through gymnasium; procgen saves each game's",
     "SEED_RANGE": "procgen's seeds are C ints, numpy's below 2**32",
+    "TEST_SEED_OFFSET": "Procgen's test levels are seeded apart from the training ones; continuous control has none",
     "build_parser": "each script's flags and the paper's per-task defaults (the shared flags: the test below)",
     "parse_args": "the continuous script's environments come from gymnasium's registry, Procgen's are a choice",
     "make_render_env": "DeepMind Control and PyBullet render through gymnasium; Procgen through its own env",
