@@ -715,14 +715,21 @@ def native_bf16(device):
 EPISODE_ATTRIBUTES = ("episode_returns", "episode_lengths", "prev_dones", "episode_count", "accumulated_reward")
 
 
+def vector_wrappers(envs):
+    """The wrappers of a wrapped vector environment, outermost first."""
+    while isinstance(envs, gym.vector.VectorWrapper):
+        yield envs
+        envs = envs.env
+
+
 def env_state(envs):
     """The episodes in progress of a wrapped ProcgenVectorEnv: each game's state (procgen's get_state, about
     31 KB each) and the wrappers' EPISODE_ATTRIBUTES, by wrapper."""
-    state, env = {}, envs
-    while isinstance(env, gym.vector.VectorWrapper):
-        state[type(env).__name__] = {a: np.copy(getattr(env, a)) for a in EPISODE_ATTRIBUTES if hasattr(env, a)}
-        env = env.env
-    return state | {"games": env.env.callmethod("get_state")}
+    state = {
+        type(wrapper).__name__: {a: np.copy(getattr(wrapper, a)) for a in EPISODE_ATTRIBUTES if hasattr(wrapper, a)}
+        for wrapper in vector_wrappers(envs)
+    }
+    return state | {"games": envs.unwrapped.env.callmethod("get_state")}
 
 
 def restore_episodes(checkpoint, envs, test_envs, device):
@@ -733,11 +740,9 @@ def restore_episodes(checkpoint, envs, test_envs, device):
         if saved:
             vector_env.unwrapped.env.callmethod("set_state", saved[name]["games"])
         observations.append(torch.as_tensor(vector_env.reset()[0], device=device))  # the games' current frames
-        env = vector_env
-        while saved and isinstance(env, gym.vector.VectorWrapper):  # after reset(), which zeroes them
-            for attribute, value in saved[name][type(env).__name__].items():
-                setattr(env, attribute, np.copy(value))
-            env = env.env
+        for wrapper in vector_wrappers(vector_env) if saved else ():  # after reset(), which zeroes them
+            for attribute, value in saved[name][type(wrapper).__name__].items():
+                setattr(wrapper, attribute, np.copy(value))
     done = np.copy(saved["done"]) if saved else np.zeros(envs.num_envs, np.float32)
     return observations[0], done, observations[1]
 
