@@ -261,7 +261,7 @@ def main(argv=None):
     render_env = make_render_env(args.env_id) if args.capture_video else None
     agent = Agent(obs_dim, act_dim).to(device)
     adam_state = new_adam_state(agent)
-    learning_rate = torch.tensor(float(args.learning_rate), device=device)  # a tensor: annealing recompiles nothing
+    lr = torch.tensor(float(args.learning_rate), device=device)  # a tensor: annealing recompiles nothing
     step_fn = compile_minibatch_step(device) if args.compile else minibatch_step
     if args.compile and device.type == "cuda":  # CUDA graphs replay in place: the optimiser state keeps its address
         for tensor in [adam_state["step"], *adam_state["exp_avg"], *adam_state["exp_avg_sq"]]:
@@ -275,7 +275,8 @@ def main(argv=None):
     action_low, action_high = envs.single_action_space.low, envs.single_action_space.high
     recent_returns = deque(maxlen=RETURN_WINDOW)
     stateful = {"agent": agent, "adam": adam_state, "obs_rms": envs.obs_rms, "return_rms": envs.return_rms}
-    stateful["recent_returns"], generators = recent_returns, {"aug": aug_generator, "action": action_rng}
+    stateful["recent_returns"] = recent_returns
+    generators = {"aug": aug_generator, "action": action_rng}
 
     first_iteration, global_step = 1, 0
     if checkpoint is not None:
@@ -287,8 +288,7 @@ def main(argv=None):
 
     try:
         for iteration in range(first_iteration, args.num_iterations + 1):
-            lr = args.learning_rate * (1.0 - (iteration - 1.0) / args.num_iterations if args.anneal_lr else 1.0)
-            learning_rate.fill_(lr)
+            lr.fill_(args.learning_rate * (1.0 - (iteration - 1.0) / args.num_iterations if args.anneal_lr else 1.0))
 
             # Rollout: the actor on the host, one numpy pass per step, storage preallocated.
             actor = NumpyActor(agent)
@@ -336,7 +336,7 @@ def main(argv=None):
                 epoch_data = epoch_batch(batch, args, augment, aug_generator)
                 for start in range(0, args.batch_size, args.minibatch_size):
                     mb_inds = b_inds[start : start + args.minibatch_size]
-                    stats = step_fn(agent, adam_state, learning_rate, epoch_data, mb_inds, args)
+                    stats = step_fn(agent, adam_state, lr, epoch_data, mb_inds, args)
                     minibatch_stats.append(stats)
                 if args.target_kl is not None and stats["approx_kl"] > args.target_kl:
                     break
@@ -1099,7 +1099,7 @@ def update_scalars(lr, sps, minibatch_stats, values, returns, bae_stats):
     y_pred, y_true = values.reshape(-1).cpu().numpy(), returns.reshape(-1).cpu().numpy()
     var_y = np.var(y_true)
     scalars["losses/explained_variance"] = np.nan if var_y == 0 else 1 - np.var(y_true - y_pred) / var_y
-    scalars["charts/learning_rate"], scalars["charts/SPS"] = lr, sps
+    scalars["charts/learning_rate"], scalars["charts/SPS"] = float(lr), sps
     return scalars
 
 

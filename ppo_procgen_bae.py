@@ -50,8 +50,10 @@ RETURN_DECIMALS = 2
 RESUMED_EPISODES = "the episodes in progress go on"  # procgen saves each game's state (env_state)
 SEED_RANGE = "[0, 1073741824)"  # procgen seeds are C ints; the test levels add 10,000
 TEST_SEED_OFFSET = 10_000  # the test levels' environments are seeded from --seed + 10,000
-GAMES = "bigfish bossfight caveflyer chaser climber coinrun dodgeball fruitbot heist jumper leaper maze miner ninja"
-GAMES = (*GAMES.split(), "plunder", "starpilot")
+GAMES = tuple(
+    "bigfish bossfight caveflyer chaser climber coinrun dodgeball fruitbot heist jumper leaper maze miner ninja "
+    "plunder starpilot".split()
+)
 MODES = ("easy", "hard", "extreme", "memory", "exploration")
 
 
@@ -246,7 +248,6 @@ def main(argv=None):
         )
     print(f"precision: {'bf16' if args.bf16 else 'float32'} ({device.type}, native bf16: {native})")
     envs = make_train_envs(args, args.seed)  # a resumed run puts its saved episodes back (restore_episodes)
-    reward_normalizer = envs.env  # ClipReward(NormalizeReward(...))
     test_envs = make_test_envs(args, args.seed + TEST_SEED_OFFSET)
     if args.capture_video:
         make_render_env(args, args.seed).close()  # before training: one error line if videos cannot be made
@@ -261,8 +262,10 @@ def main(argv=None):
     # Copied to the device once per rollout.
     rewards_host, dones_host = np.zeros((T, N), dtype=np.float32), np.zeros((T, N), dtype=np.float32)
     recent_returns = deque(maxlen=RETURN_WINDOW)
-    stateful = {"agent": agent, "optimizer": optimizer, "return_rms": reward_normalizer.return_rms}
-    stateful["recent_returns"], generators = recent_returns, {"aug": aug_generator}
+    normalizer = next(w for w in vector_wrappers(envs) if isinstance(w, gym.wrappers.vector.NormalizeReward))
+    stateful = {"agent": agent, "optimizer": optimizer, "return_rms": normalizer.return_rms}
+    stateful["recent_returns"] = recent_returns
+    generators = {"aug": aug_generator}
 
     first_iteration, global_step = 1, 0
     if checkpoint is not None:
@@ -1147,7 +1150,7 @@ def update_scalars(lr, sps, minibatch_stats, values, returns, bae_stats):
     y_pred, y_true = values.reshape(-1).cpu().numpy(), returns.reshape(-1).cpu().numpy()
     var_y = np.var(y_true)
     scalars["losses/explained_variance"] = np.nan if var_y == 0 else 1 - np.var(y_true - y_pred) / var_y
-    scalars["charts/learning_rate"], scalars["charts/SPS"] = lr, sps
+    scalars["charts/learning_rate"], scalars["charts/SPS"] = float(lr), sps
     return scalars
 
 

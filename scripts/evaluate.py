@@ -30,7 +30,7 @@ def load_agent(agent, saved, path):
     """agent with the saved parameters; one error line where they do not fit it."""
     try:
         agent.load_state_dict(saved["agent"])
-    except (KeyError, TypeError, AttributeError, RuntimeError) as e:
+    except (TypeError, RuntimeError) as e:  # not a state dict; another network's
         raise SystemExit(f"evaluate.py: error: {path}'s agent does not fit its environment ({type(e).__name__})")
     return agent
 
