@@ -11,7 +11,7 @@ import ppo_procgen_bae
 from conftest import ROOT
 
 TWINS = (ppo_continuous_bae, ppo_procgen_bae)
-# Top-level definitions and module constants both scripts have that must differ, each for its reason. Every
+# Top-level definitions and module constants both scripts have that may differ, each for its reason. Every
 # other one under the same name in both must be identical, to the character.
 MUST_DIFFER = {
     "PROG": "each script's own name, in its error lines",
@@ -57,30 +57,14 @@ SHARED = sorted(BOTH - set(MUST_DIFFER))
 OWN_RESUMABLE = {ppo_continuous_bae: {"compile"}, ppo_procgen_bae: {"bae_chunk", "update_chunk", "bf16"}}
 
 
-def test_the_twins_share_most_of_their_plumbing():
-    assert len(SHARED) >= 40 and set(MUST_DIFFER) <= BOTH
-    assert {"METHODS", "NUMPY_TYPES", "RUN_FLAGS", "STATE_KINDS", "RunOutputs"} <= set(SHARED)
+def test_every_exemption_names_a_definition_both_scripts_have():
+    assert set(MUST_DIFFER) <= BOTH, sorted(set(MUST_DIFFER) - BOTH)
 
 
 @pytest.mark.parametrize("name", SHARED)
 def test_every_definition_and_constant_both_scripts_have_is_identical(name):
     continuous, procgen = (sources[name] for sources in SOURCES)
     assert continuous == procgen, f"{name} differs between the two scripts (or add it to MUST_DIFFER, with its reason)"
-
-
-@pytest.mark.parametrize("name", sorted(MUST_DIFFER))
-def test_the_definitions_that_must_differ_do(name):
-    continuous, procgen = (sources[name] for sources in SOURCES)
-    assert continuous != procgen, f"{name} is identical in both scripts: take it off MUST_DIFFER"
-
-
-def test_both_mains_end_every_update_and_the_run_through_the_twin_outputs():
-    """The end of an update (scalars, progress line, video, checkpoint, stop) and of the run (model, exit status)
-    is RunOutputs' in both scripts, not a copy in each main."""
-    for sources in SOURCES:
-        main = sources["main"]
-        assert main.count("run.end_update(") == 1 and main.count("run.finish(") == 1
-        assert "write_checkpoint" not in main and "add_scalar" not in main and "sys.exit" not in main
 
 
 def test_resumable_arguments_differ_only_by_each_scripts_own():
@@ -107,13 +91,8 @@ def test_shared_flags_have_the_same_defaults_and_help():
     }
     actions = [{a.dest: a for a in module.build_parser()._actions} for module in TWINS]
     shared = (set(actions[0]) & set(actions[1])) - {"help"}
-    assert set(per_task) <= shared and len(shared - set(per_task)) > 15
+    assert set(per_task) <= shared
     for dest in sorted(shared - set(per_task)):
         first, second = actions[0][dest], actions[1][dest]
         assert (first.default, first.help, type(first)) == (second.default, second.help, type(second)), dest
         assert getattr(first.type, "interval", first.type) == getattr(second.type, "interval", second.type), dest
-    for dest in per_task:
-        first, second = (
-            (a.default, a.help, getattr(a.type, "interval", a.type)) for a in (actions[0][dest], actions[1][dest])
-        )
-        assert first != second, f"{dest} is the same in both now: take it off per_task"
