@@ -126,9 +126,13 @@ def load_runs(runs_dir, workers=None, envs=None, until=None):
     the runs read by `workers` processes (default: one per CPU)."""
     keys = {name: key for name, key in run_folders(runs_dir).items() if envs is None or key[0] in envs}
     with ProcessPoolExecutor(workers) as pool:
-        logs = pool.map(functools.partial(read_run, until=until), [os.path.join(runs_dir, name) for name in keys])
+        logs = list(pool.map(functools.partial(read_run, until=until), [os.path.join(runs_dir, name) for name in keys]))
     runs = defaultdict(lambda: defaultdict(dict))
-    for (env, method, seed), data in zip(keys.values(), logs):
+    for name, (env, method, seed), data in zip(keys, keys.values(), logs):
+        drawn = sorted(tag for tag, _ in METRICS.values())
+        if not set(drawn) & data.keys():  # nothing to draw: a crash in matplotlib otherwise
+            upto = f" up to step {until}" if until is not None else ""
+            raise ValueError(f"{os.path.join(runs_dir, name)} logs none of {', '.join(drawn)}{upto}")
         runs[env][method][seed] = data
     return runs
 
@@ -576,7 +580,7 @@ def main():
         p.exit(2, f"plot.py: error: no runs of {', '.join(missing)} in {args.runs_dir} (it has {has})\n")
     try:
         runs = load_runs(args.runs_dir, args.workers, args.envs, args.until)
-    except ValueError as e:  # an event file that does not parse
+    except ValueError as e:  # an event file that does not parse, a run with nothing to draw
         p.exit(2, f"plot.py: error: {e}\n")
     try:
         write_outputs(runs, args)

@@ -294,9 +294,9 @@ def test_plot_refuses_an_unreadable_event_file_and_out_of_range_options_in_one_l
     plot = [sys.executable, os.path.join(ROOT, "scripts", "plot.py")]
     run = tmp_path / "runs" / "env__gae__1"
     run.mkdir(parents=True)
-    (run / "events.out.tfevents.1.host").write_bytes(
-        b"\x0a\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00" + os.urandom(10) + b"\x00" * 4
-    )
+    event_file = run / "events.out.tfevents.1.host"
+    record = b"\x0a\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00" + b"\xff" * 10 + b"\x00" * 4  # 10 bytes, not an Event
+    event_file.write_bytes(record)
     (tmp_path / "a_file").write_text("")
     cases = [
         ([], "is not a readable TensorBoard event file"),
@@ -315,6 +315,14 @@ def test_plot_refuses_an_unreadable_event_file_and_out_of_range_options_in_one_l
         [*plot, str(tmp_path / "runs"), "--out", str(tmp_path / "a_file")], capture_output=True, text=True
     )
     assert result.returncode == 2 and "is a file, not a folder" in result.stderr
+    event_file.write_bytes(b"")  # readable, but holds nothing to draw
+    result = subprocess.run(
+        [*plot, str(tmp_path / "runs"), "--out", str(tmp_path / "out")], capture_output=True, text=True
+    )
+    assert result.returncode == 2 and result.stderr.strip().splitlines() == [
+        f"plot.py: error: {run} logs none of charts/episodic_return, charts/test_episodic_return, "
+        "losses/policy_loss, losses/value_loss"
+    ]
 
 
 @pytest.mark.slow
