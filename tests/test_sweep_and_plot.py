@@ -777,6 +777,16 @@ def test_collect_runs_keeps_the_newest_checkpoint_of_unfinished_runs_and_restore
     assert sorted(os.listdir(dest / "env__bae__1")) == ["events.out.tfevents.1.host", "model.pt", "train.log"]
 
 
+@pytest.mark.skipif(not os.path.isdir(os.path.join(ROOT, ".git")), reason="needs the git checkout")
+def test_git_commits_the_kept_checkpoints_of_the_procgen_pairs_and_no_other():
+    """What collect_runs.sh --unfinished keeps of a pair run is committed (docs/results/.gitignore lets it
+    through); every other checkpoint under docs/results stays out of git."""
+    pairs = "docs/results/procgen_pairs/starpilot__gae__9/checkpoints/update_000012.pt"
+    others = ["docs/results/2M/env__gae__1/checkpoints/update_000012.pt", "docs/results/procgen_pairs/x/other.pt"]
+    result = subprocess.run(["git", "-C", ROOT, "check-ignore", pairs, *others], capture_output=True, text=True)
+    assert result.stdout.split() == others
+
+
 def test_results_md_quotes_the_committed_per_task_table():
     """docs/RESULTS.md's per-task table at 2M steps is comparison.md's first table, row for row."""
     with open(os.path.join(ROOT, "docs", "results", "2M", "comparison.md")) as f:
