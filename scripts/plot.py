@@ -50,7 +50,8 @@ METRICS = {
     "value_loss": ("losses/value_loss", "value loss"),
 }
 SPS_TAG = "charts/SPS"
-TAGS = {tag for tag, _ in METRICS.values()} | {SPS_TAG}
+DRAWN_TAGS = sorted(tag for tag, _ in METRICS.values())
+TAGS = {*DRAWN_TAGS, SPS_TAG}
 METHOD_ORDER = list(training_methods())
 BANDS = "line: mean across seeds; band: +- 1 std"  # what every figure's legend says of its curves
 SCORES = {  # comparison.md's scores: name -> seed_rows column
@@ -129,10 +130,9 @@ def load_runs(runs_dir, workers=None, envs=None, until=None):
         logs = list(pool.map(functools.partial(read_run, until=until), [os.path.join(runs_dir, name) for name in keys]))
     runs = defaultdict(lambda: defaultdict(dict))
     for name, (env, method, seed), data in zip(keys, keys.values(), logs):
-        drawn = sorted(tag for tag, _ in METRICS.values())
-        if not set(drawn) & data.keys():  # nothing to draw: a crash in matplotlib otherwise
+        if not data.keys() & set(DRAWN_TAGS):  # nothing to draw: a crash in matplotlib otherwise
             upto = f" up to step {until}" if until is not None else ""
-            raise ValueError(f"{os.path.join(runs_dir, name)} logs none of {', '.join(drawn)}{upto}")
+            raise ValueError(f"{os.path.join(runs_dir, name)} logs none of {', '.join(DRAWN_TAGS)}{upto}")
         runs[env][method][seed] = data
     return runs
 
