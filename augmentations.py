@@ -180,9 +180,8 @@ def names(kind):
     return [name for name, (k, _) in AUGMENTATIONS.items() if k == kind]
 
 
-# The scripts' --aug-<parameter> flags: each parameter's interval where it is not [0, inf), and the pairs
-# (lower, upper) that must be ordered.
-PARAMETER_BOUNDS = {"p": "[0, 1]", "kernel_size": "[1, 64]"}  # kernels up to the 64 x 64 image
+# Each parameter's interval [low, high] where it is not [0, 1000], and the pairs (lower, upper) that must be ordered.
+INTERVALS = {"p": (0, 1), "kernel_size": (1, 64)}  # kernels up to the 64 x 64 image
 ORDERED_PARAMETERS = (("low", "high"), ("box_min", "box_max"))
 
 
@@ -218,44 +217,32 @@ def make(name, kind, **params):
     return functools.partial(fn, **params)
 
 
-def _flag(param):
-    return "--aug-" + param.replace("_", "-")
-
-
-def parameter_flags(kind, method_defaults):
-    """The scripts' --aug-<parameter> flags, one per parameter of ``kind``'s augmentations: {parameter:
-    (an example default, its interval, help listing each augmentation's default and, from method_defaults
-    {method: {parameter: default}}, a method's own)}."""
-    by_param = {}  # {parameter: {augmentation: default}}
+def by_parameter(kind):
+    """{parameter: {augmentation: its default}} of ``kind``'s augmentations, in their order."""
+    table = {}
     for name in names(kind):
         for param, default in defaults(name).items():
-            by_param.setdefault(param, {})[name] = default
-    flags = {}
-    for param, by_aug in by_param.items():
-        text = ", ".join(f"{default} for {name}" for name, default in by_aug.items())
-        text += "".join(f"; {method}: {own[param]}" for method, own in method_defaults.items() if param in own)
-        flags[param] = (next(iter(by_aug.values())), PARAMETER_BOUNDS.get(param, "[0, 1000]"), text)
-    return flags
+            table.setdefault(param, {})[name] = default
+    return table
 
 
-def resolve(name, kind, given, own_defaults):
-    """The parameters augmentation ``name`` runs with: given {parameter: value, None where its flag is unset} for
-    every parameter of ``kind``; an unset one takes own_defaults' value (the method's), else the augmentation's.
-    ValueError, in the flags' words, for a flag ``name`` does not take, an unordered range, or parameters it
-    cannot run with (tried on a small batch)."""
+def resolve(name, kind, given, own_defaults, label=str):
+    """The parameters augmentation ``name`` runs with: ``given`` {parameter: value, None where unset}, an unset one
+    own_defaults' (a method's), else the augmentation's. ValueError for a given parameter ``name`` does not take, an
+    unordered range, or parameters it cannot run with (tried on a small batch), each parameter named by label()."""
     make(name, kind)
     takes = defaults(name)
     for param, value in given.items():
         if value is not None and param not in takes:
-            taken = ", ".join(map(_flag, takes)) or "nothing"
-            raise ValueError(f"{_flag(param)} does not apply to --aug {name} (it takes: {taken})")
+            taken = ", ".join(map(label, takes)) or "nothing"
+            raise ValueError(f"{label(param)} does not apply to augmentation {name} (it takes: {taken})")
     params = {p: own_defaults.get(p, default) if given.get(p) is None else given[p] for p, default in takes.items()}
     for low, high in ORDERED_PARAMETERS:
         if low in params and params[low] > params[high]:
-            raise ValueError(f"{_flag(low)} {params[low]} is above {_flag(high)} {params[high]}")
+            raise ValueError(f"{label(low)} {params[low]} is above {label(high)} {params[high]}")
     probe = torch.zeros((2, 64, 64, 3), dtype=torch.uint8) if kind == "image" else torch.ones((2, 3))
     try:
         make(name, kind, **params)(probe, torch.Generator().manual_seed(0))
     except (ValueError, RuntimeError) as e:
-        raise ValueError(f"--aug {name} cannot run with {params}: {e}".splitlines()[0]) from None
+        raise ValueError(f"augmentation {name} cannot run with {params}: {e}".splitlines()[0]) from None
     return params

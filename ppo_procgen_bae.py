@@ -1,11 +1,11 @@
 """PPO with GAE, BAE, RAD or DrAC on Procgen, IMPALA CNN, train on 200 levels / test on all.
 
-One file. The RL first, in the order it runs: the agent, the rollout's values and advantages, the PPO update,
-then main(), the training loop; after it the plumbing that serves them: arguments, environments and the test
-levels, checkpoints, logging. ``--method`` changes the code at the four places marked ``[method]``:
-rollout_value_sets (BAE's augmented values), main's advantages (advantage.advantages_and_targets),
-minibatch_step (RAD's augmented chunks) and ppo_loss (DrAC's regulariser); flags and TensorBoard names match
-ppo_continuous_bae.py.
+One file, in the order it runs: the flags (the hyperparameters), the agent, the rollout's values and advantages, the
+PPO update, main() (the training loop), the environments and the test levels; last the plumbing both scripts share,
+the same in each: flag checks, run folders, checkpoints, logging. ``--method`` changes the code at the four places
+marked ``[method]``: rollout_value_sets (BAE's augmented values), main's advantages
+(advantage.advantages_and_targets), minibatch_step (RAD's augmented chunks) and ppo_loss (DrAC's regulariser); flags
+and TensorBoard names match ppo_continuous_bae.py.
 """
 
 import argparse
@@ -50,11 +50,88 @@ RETURN_DECIMALS = 2
 RESUMED_EPISODES = "the episodes in progress go on"  # procgen saves each game's state (env_state)
 SEED_RANGE = "[0, 1073741824)"  # procgen seeds are C ints; the test levels add 10,000
 TEST_SEED_OFFSET = 10_000  # the test levels' environments are seeded from --seed + 10,000
+OWN_RESUMABLE = {"bae_chunk", "update_chunk", "bf16"}  # arguments a resume may change besides the shared ones
 GAMES = tuple(
     "bigfish bossfight caveflyer chaser climber coinrun dodgeball fruitbot heist jumper leaper maze miner ninja "
     "plunder starpilot".split()
 )
 MODES = ("easy", "hard", "extreme", "memory", "exploration")
+
+
+# Arguments
+
+
+def build_parser():
+    return flag_parser(
+        [
+            ("--env-id", GAMES, "starpilot", "Procgen game"),
+            ("--distribution-mode", MODES, "easy", "Procgen difficulty"),
+            ("--num-levels", Number(int, "[0, 2147483648)"), 200, "training levels (0: all)"),
+            ("--start-level", Number(int, "[0, 2147483648)"), 0, "first training level"),
+            ("--method", METHODS, "bae", "advantage estimator / augmentation baseline"),
+            ("--seed", Number(int, SEED_RANGE), 1, "seed of python, numpy, torch and the environments"),
+            ("--total-timesteps", TIMESTEPS, 25_000_000, "environment steps to train for"),
+            ("--num-envs", MANY, 64, "parallel training environments"),
+            ("--num-steps", COUNT, 256, "steps per environment per rollout"),
+            ("--num-minibatches", COUNT, 8, "minibatches per epoch"),
+            ("--update-epochs", COUNT, 3, "epochs over each rollout"),
+            ("--learning-rate", POSITIVE, 5e-4, "Adam learning rate"),
+            ("--anneal-lr", SWITCH, False, "anneal the learning rate linearly to 0"),
+            ("--gamma", Number(float, "(0, 1]"), 0.999, "discount factor"),
+            ("--gae-lambda", Number(float, "[0, 1]"), 0.95, "lambda of GAE and BAE"),
+            ("--norm-adv", SWITCH, True, "normalise advantages per minibatch"),
+            ("--clip-coef", POSITIVE, 0.2, "PPO surrogate clipping"),
+            ("--clip-vloss", SWITCH, True, "clip the value loss as PPO does"),
+            ("--ent-coef", COEFFICIENT, 0.01, "entropy bonus coefficient"),
+            ("--vf-coef", COEFFICIENT, 0.5, "value loss coefficient"),
+            ("--max-grad-norm", POSITIVE, 0.5, "gradient clipping norm"),
+            ("--target-kl", POSITIVE, None, "stop the epochs early past this approximate KL"),
+            ("--aug", str, "cutout_color", f"bae/rad/drac's augmentation: {', '.join(augmentations.names(AUG_KIND))}"),
+            *augmentation_flags(AUG_KIND, METHOD_AUG_DEFAULTS),
+            ("--bae-num-augs", Number(int, "[1, 64]"), 1, "BAE: augmented copies M of the rollout (paper: 1)"),
+            (
+                "--bae-value-target",
+                ("mean", "clean", "original"),
+                "mean",
+                "BAE value target: mean = A_BAE + mean_i V_i, clean = A_BAE + V_0, "
+                "original = A_GAE + mean_i V_i (the authors' code)",
+            ),
+            ("--drac-coef", COEFFICIENT, 0.1, "DrAC: weight of the policy and value regularisers"),
+            ("--bae-chunk", COUNT, None, "BAE: images per value pass (default: 2048 on CUDA, 128 on a CPU)"),
+            ("--update-chunk", COUNT, None, "images per update pass (default: the minibatch on CUDA, 512 on a CPU)"),
+            ("--num-eval-envs", MANY, 64, "test environments on the full level distribution"),
+            ("--eval-every", COUNT, 4, "evaluate on the test environments every N updates"),
+            ("--eval-steps", COUNT, 256, "steps per test environment per evaluation"),
+            ("--eval-greedy", SWITCH, False, "test with the argmax action (scripts/evaluate.py's --greedy)"),
+            ("--bf16", SWITCH, None, "bfloat16 autocast (default: where the CPU or GPU has it natively)"),
+            ("--cuda", SWITCH, True, "use CUDA when available"),
+            ("--torch-deterministic", SWITCH, True, "torch.backends.cudnn.deterministic"),
+            ("--num-threads", THREADS, None, "torch CPU threads (default: torch's choice)"),
+            ("--checkpoint-every", NON_NEGATIVE_INT, 25, "checkpoint every N updates (0: only on stop and at the end)"),
+            *RUN_FLAGS,
+        ]
+    )
+
+
+def chunk_sizes(args, device):
+    """(--bae-chunk, --update-chunk) by device: large on CUDA, small on a CPU (scripts/bench_value_pass.py)."""
+    on_cuda = device.type == "cuda"
+    return args.bae_chunk or (2048 if on_cuda else 128), args.update_chunk or (args.minibatch_size if on_cuda else 512)
+
+
+def parse_args(argv=None):
+    p = build_parser()
+    args = p.parse_args(argv)
+    if args.track and importlib.util.find_spec("wandb") is None:
+        p.error("--track needs Weights & Biases, which is not installed: pip install wandb")
+    check_args(p, args, argv)
+    rollout_bytes = (args.num_steps + 1) * args.num_envs * 64 * 64 * 3  # the rollout's uint8 images
+    if rollout_bytes > os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") // 2:
+        p.error(
+            f"a rollout of {args.num_envs} x {args.num_steps} images ({rollout_bytes / 2**30:.0f} GiB) "
+            "does not fit in half this machine's memory"
+        )
+    return args
 
 
 # Agent: IMPALA CNN (Espeholt et al., 2018), as in the Procgen paper.
@@ -121,9 +198,7 @@ class Agent(nn.Module):
 
 
 def rollout_value_sets(agent, obs, values, next_value, args, augment, aug_generator, autocast):
-    """Values [M+1, T+1, N] of the rollout's observations obs [T+1, N, 64, 64, 3] with the rollout's
-    parameters: the clean ones (values [T, N] and next_value [N], from the rollout), and for BAE those of M
-    augmented copies after them."""
+    """Values [M+1, T+1, N] of obs [T+1, N, 64, 64, 3]: the rollout's own, then for BAE those of M augmented copies."""
     clean_values = torch.cat((values, next_value[None]))[None]  # [1, T+1, N]
     if args.method != "bae":
         return clean_values
@@ -186,9 +261,7 @@ def ppo_loss(agent, mb, args, augment, aug_generator, autocast):
 
 
 def minibatch_step(agent, optimizer, batch, mb_inds, args, augment, aug_generator, autocast):
-    """One gradient step on the minibatch mb_inds of batch. Gradients accumulate over chunks of
-    --update-chunk images: the minibatch's gradient, with peak memory bounded by the chunk; so do the
-    returned statistics (each chunk's mean weighted by its share of the minibatch)."""
+    """One gradient step on batch's minibatch mb_inds: PPO loss, gradients clipped to max_grad_norm, Adam."""
     mb_advantages = batch["advantages"][mb_inds]
     if args.norm_adv:  # over the whole minibatch, whatever --update-chunk
         mb_advantages = (mb_advantages - mb_advantages.mean()) / (mb_advantages.std() + 1e-8)
@@ -233,10 +306,8 @@ def main(argv=None):
         )
     aug_generator = torch.Generator(device=device).manual_seed(args.seed)
     augment = augmentations.make(args.aug, AUG_KIND, **augmentation_params(args))
-    checkpoint, args.run_dir, args.run_name = resolve_run(args)
-    run_path = writable_run_folder(args, checkpoint)
-    args.git_commit = git_commit()  # logged with the hyperparameters: one code version per comparison
-    vars(args).update(machine(device))  # and the platform: a comparison whose runs changed CPU shows it
+    checkpoint, run_path = run_folder(args)
+    vars(args).update(provenance(device))  # logged: one code version per comparison, and any change of CPU shown
     if args.total_timesteps % args.batch_size:
         steps = args.num_iterations * args.batch_size
         print(f"--total-timesteps {args.total_timesteps} is not a whole number of rollouts: {steps} steps will run")
@@ -363,279 +434,25 @@ def main(argv=None):
     run.finish({"args": vars(args), "agent": agent.state_dict()})
 
 
-# Arguments
-
-
-class OneLineErrorParser(argparse.ArgumentParser):
-    """Bad input: one error line on stderr and exit status 2."""
-
-    def error(self, message):
-        if message.startswith("unrecognized arguments: "):  # a misspelt flag: the nearest ones, as for env ids
-            flags = [s for a in self._actions for s in a.option_strings]
-            typed = [word.split("=")[0] for word in message.split()[2:] if word.startswith("--")]
-            close = [m for word in typed[:1] for m in difflib.get_close_matches(word, flags, n=3, cutoff=0.7)]
-            message += f"; did you mean {' or '.join(close)}?" if close else ""
-        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
-
-
-class DefaultsOnceFormatter(argparse.ArgumentDefaultsHelpFormatter):
-    """--help with each flag's default, once: a flag whose default is None states its own in its help."""
-
-    def _get_help_string(self, action):
-        return action.help if action.default is None else super()._get_help_string(action)
-
-
-class Number:
-    """An argparse type: an int or a float inside an interval such as "[1, inf)" or "(0, 1]"; nan and the
-    infinities never are (an open end at inf means: any finite value)."""
-
-    def __init__(self, kind, interval):
-        self.kind, self.interval = kind, interval
-        self.low, self.high = (float(bound) for bound in interval[1:-1].split(","))
-
-    def __call__(self, text):
-        try:
-            value = self.kind(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(
-                f"expected {'an integer' if self.kind is int else 'a number'}, got {text!r}"
-            )
-        low_ok = value >= self.low if self.interval[0] == "[" else value > self.low
-        high_ok = value <= self.high if self.interval[-1] == "]" else value < self.high
-        if not (low_ok and high_ok and abs(value) < float("inf")):
-            raise argparse.ArgumentTypeError(f"must be in {self.interval}, got {text}")
-        return value
-
-
-SWITCH = argparse.BooleanOptionalAction
-# Every integer flag ends where the machine can still run it, so that no value accepted here overflows later.
-COUNT, NON_NEGATIVE_INT = Number(int, "[1, 1000000]"), Number(int, "[0, 1000000]")
-MANY, THREADS = Number(int, "[1, 4096]"), Number(int, "[1, 1024]")  # environments; torch threads
-TIMESTEPS = Number(int, "[1, 1000000000000]")
-POSITIVE, NON_NEGATIVE = Number(float, "(0, inf)"), Number(float, "[0, inf)")
-COEFFICIENT = Number(float, "[0, 1000]")  # a loss term's weight
-MAX_BATCH = 2**22  # steps per rollout, num-envs x num-steps
-# (flag, type: a Number, SWITCH for --x/--no-x, str, or a tuple of choices; default; help) of where a run writes
-# and what it records, both scripts'
-RUN_FLAGS = [
-    ("--exp-name", str, os.path.basename(__file__)[: -len(".py")], "experiment name"),
-    ("--run-dir", str, "runs", "TensorBoard logs go to <run-dir>/<run name>"),
-    ("--run-name", str, None, "run folder name (default: <env>__<exp-name>__<method>__<seed>__<unix time>)"),
-    ("--resume", str, None, "a checkpoint path, or 'auto': the newest valid checkpoint of the same arguments"),
-    ("--replace-run", SWITCH, False, "a fresh start into a used run folder moves the old run aside first"),
-    ("--save-model", SWITCH, False, "write the final model to <run>/model.pt (for scripts/evaluate.py)"),
-    ("--capture-video", SWITCH, False, "record an episode to <run>/videos/ after update 1, every N and the last"),
-    ("--video-every", COUNT, 200, "updates between videos (--capture-video)"),
-    ("--video-max-steps", COUNT, None, "end a recorded episode after this many steps (default: the whole episode)"),
-    ("--track", SWITCH, False, "also log to Weights & Biases (WANDB_MODE=offline: a local run)"),
-    ("--wandb-project-name", str, "bae-ppo", "Weights & Biases project (--track)"),
-    ("--wandb-entity", str, None, "Weights & Biases team or user (--track)"),
-]
-
-
-def usage_error(message):
-    """Bad input found after parsing (an unknown environment, a checkpoint): the parser's error line."""
-    OneLineErrorParser(prog=PROG).error(message)
-
-
-def build_parser():
-    return flag_parser(
-        [
-            ("--env-id", GAMES, "starpilot", "Procgen game"),
-            ("--distribution-mode", MODES, "easy", "Procgen difficulty"),
-            ("--num-levels", Number(int, "[0, 2147483648)"), 200, "training levels (0: all)"),
-            ("--start-level", Number(int, "[0, 2147483648)"), 0, "first training level"),
-            ("--method", METHODS, "bae", "advantage estimator / augmentation baseline"),
-            ("--seed", Number(int, SEED_RANGE), 1, "seed of python, numpy, torch and the environments"),
-            ("--total-timesteps", TIMESTEPS, 25_000_000, "environment steps to train for"),
-            ("--num-envs", MANY, 64, "parallel training environments"),
-            ("--num-steps", COUNT, 256, "steps per environment per rollout"),
-            ("--num-minibatches", COUNT, 8, "minibatches per epoch"),
-            ("--update-epochs", COUNT, 3, "epochs over each rollout"),
-            ("--learning-rate", POSITIVE, 5e-4, "Adam learning rate"),
-            ("--anneal-lr", SWITCH, False, "anneal the learning rate linearly to 0"),
-            ("--gamma", Number(float, "(0, 1]"), 0.999, "discount factor"),
-            ("--gae-lambda", Number(float, "[0, 1]"), 0.95, "lambda of GAE and BAE"),
-            ("--norm-adv", SWITCH, True, "normalise advantages per minibatch"),
-            ("--clip-coef", POSITIVE, 0.2, "PPO surrogate clipping"),
-            ("--clip-vloss", SWITCH, True, "clip the value loss as PPO does"),
-            ("--ent-coef", COEFFICIENT, 0.01, "entropy bonus coefficient"),
-            ("--vf-coef", COEFFICIENT, 0.5, "value loss coefficient"),
-            ("--max-grad-norm", POSITIVE, 0.5, "gradient clipping norm"),
-            ("--target-kl", POSITIVE, None, "stop the epochs early past this approximate KL"),
-            (
-                "--aug",
-                str,
-                "cutout_color",
-                f"augmentation for bae/rad/drac: {', '.join(augmentations.names(AUG_KIND))}",
-            ),
-            *augmentation_flags(AUG_KIND, METHOD_AUG_DEFAULTS),
-            ("--bae-num-augs", Number(int, "[1, 64]"), 1, "BAE: augmented copies M of the rollout (paper: 1)"),
-            (
-                "--bae-value-target",
-                ("mean", "clean", "original"),
-                "mean",
-                "BAE value target: mean = A_BAE + mean_i V_i, clean = A_BAE + V_0, "
-                "original = A_GAE + mean_i V_i (the authors' code)",
-            ),
-            ("--drac-coef", COEFFICIENT, 0.1, "DrAC: weight of the policy and value regularisers"),
-            (
-                "--bae-chunk",
-                COUNT,
-                None,
-                "BAE: images per value pass after the rollout (default: 2048 on CUDA, 128 on a CPU)",
-            ),
-            (
-                "--update-chunk",
-                COUNT,
-                None,
-                "images per forward/backward pass of the update (default: the minibatch on CUDA, 512 on a CPU)",
-            ),
-            ("--num-eval-envs", MANY, 64, "test environments on the full level distribution"),
-            ("--eval-every", COUNT, 4, "evaluate on the test environments every N updates"),
-            ("--eval-steps", COUNT, 256, "steps per test environment per evaluation"),
-            ("--eval-greedy", SWITCH, False, "test with the argmax action (scripts/evaluate.py's --greedy)"),
-            (
-                "--bf16",
-                SWITCH,
-                None,
-                "run the network under bfloat16 autocast (default: where the CPU or GPU runs bfloat16 natively, the "
-                "fastest there; float32 elsewhere; chosen again on --resume)",
-            ),
-            ("--cuda", SWITCH, True, "use CUDA when available"),
-            ("--torch-deterministic", SWITCH, True, "torch.backends.cudnn.deterministic"),
-            ("--num-threads", THREADS, None, "torch CPU threads (default: torch's choice)"),
-            ("--checkpoint-every", NON_NEGATIVE_INT, 25, "checkpoint every N updates (0: only on stop and at the end)"),
-            *RUN_FLAGS,
-        ]
-    )
-
-
-def flag_parser(flags):
-    """The parser of a table of (flag, type, default, help)."""
-    p = OneLineErrorParser(prog=PROG, description=__doc__.splitlines()[0], formatter_class=DefaultsOnceFormatter)
-    for flag, kind, default, text in flags:
-        how = {"action": SWITCH} if kind is SWITCH else {"choices": kind} if isinstance(kind, tuple) else {"type": kind}
-        p.add_argument(flag, default=default, help=text, **how)
-    return p
-
-
-def augmentation_flags(kind, method_defaults):
-    """(flag, type, default, help) of each --aug-<parameter>, unset until resolve_augmentation fills in --aug's."""
-    flags = []
-    for param, (example, bounds, text) in augmentations.parameter_flags(kind, method_defaults).items():
-        kind_of = SWITCH if isinstance(example, bool) else Number(type(example), bounds)
-        flags.append((f"--aug-{param.replace('_', '-')}", kind_of, None, f"--aug's {param} (default: {text})"))
-    return flags
-
-
-def chunk_sizes(args, device):
-    """(--bae-chunk, --update-chunk), the defaults by device: large on CUDA; on a CPU large batches run slower
-    (scripts/bench_value_pass.py), and the update's chunk bounds peak memory."""
-    on_cuda = device.type == "cuda"
-    return args.bae_chunk or (2048 if on_cuda else 128), args.update_chunk or (args.minibatch_size if on_cuda else 512)
-
-
-def parse_args(argv=None):
-    p = build_parser()
-    args = p.parse_args(argv)
-    if args.track and importlib.util.find_spec("wandb") is None:
-        p.error("--track needs Weights & Biases, which is not installed: pip install wandb")
-    derive_sizes(p, args)
-    rollout_bytes = (args.num_steps + 1) * args.num_envs * 64 * 64 * 3  # the rollout's uint8 images
-    if rollout_bytes > os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") // 2:
-        p.error(
-            f"a rollout of {args.num_envs} x {args.num_steps} images ({rollout_bytes / 2**30:.0f} GiB) "
-            "does not fit in half this machine's memory"
-        )
-    refuse_idle_flags(p, args, argv)
-    resolve_augmentation(p, args, AUG_KIND, METHOD_AUG_DEFAULTS)
-    return args
-
-
-# Flags that only some runs use: given to another, they would do nothing, and are refused.
-METHOD_FLAGS = {"bae": ("bae_num_augs", "bae_value_target", "bae_chunk"), "drac": ("drac_coef",)}
-VIDEO_FLAGS = ("video_every", "video_max_steps")
-
-
-def refuse_idle_flags(p, args, argv):
-    """One error line for a flag given (in argv) that this run would not use: a method's own flag with another
-    method, an augmentation flag with gae, a video flag without --capture-video."""
-    given = build_parser()
-    for action in given._actions:
-        action.default = argparse.SUPPRESS
-    given = vars(given.parse_args(argv))
-    flag = lambda name: f"--{name.replace('_', '-')}"  # noqa: E731
-    for method, names in METHOD_FLAGS.items():
-        for name in (n for n in names if n in given and args.method != method):
-            p.error(f"{flag(name)} is for --method {method}: it does nothing with --method {args.method}")
-    for name in (n for n in given if args.method == "gae" and (n == "aug" or n.startswith("aug_"))):
-        p.error(f"{flag(name)} does nothing with --method gae, which uses no augmentation")
-    for name in (n for n in VIDEO_FLAGS if n in given and not args.capture_video):
-        p.error(f"{flag(name)} does nothing without --capture-video")
-
-
-def derive_sizes(p, args):
-    """Batch, minibatch and update counts from the flags; one error line where they do not fit."""
-    args.batch_size = args.num_envs * args.num_steps
-    if args.batch_size % args.num_minibatches:
-        p.error(
-            f"--num-minibatches {args.num_minibatches} does not divide the batch "
-            f"num-envs x num-steps = {args.batch_size}"
-        )
-    if args.total_timesteps < args.batch_size:
-        p.error(f"--total-timesteps {args.total_timesteps} is less than one rollout ({args.batch_size} steps)")
-    if args.batch_size > MAX_BATCH:
-        p.error(f"a rollout of num-envs x num-steps = {args.batch_size} steps is more than {MAX_BATCH} can hold")
-    args.minibatch_size = args.batch_size // args.num_minibatches
-    args.num_iterations = args.total_timesteps // args.batch_size
-    end = int(Number(int, SEED_RANGE).high)  # the seeds derived from --seed: + env index, + update, the test's
-    if args.seed + args.num_envs + args.num_iterations + TEST_SEED_OFFSET >= end:
-        p.error(f"--seed {args.seed}: the seeds the run derives from it (seed + envs + updates) reach {end}")
-
-
-def resolve_augmentation(p, args, kind, method_defaults):
-    """--aug's parameters from their flags and defaults, into args (the others stay unset); one error line for a
-    flag --aug does not take, an unordered range or parameters it cannot run with."""
-    given = {param: getattr(args, f"aug_{param}") for param in augmentations.parameter_flags(kind, {})}
-    try:
-        params = augmentations.resolve(args.aug, kind, given, method_defaults.get(args.method, {}))
-    except ValueError as e:
-        p.error(str(e))
-    for param, value in params.items():
-        setattr(args, f"aug_{param}", value)
-
-
-def augmentation_params(args):
-    """--aug's parameters, from their flags."""
-    return {param: getattr(args, f"aug_{param}") for param in augmentations.parameters(args.aug)}
-
-
 # Environments and the test levels
 
 
-class ProcgenVectorEnv(gym.vector.VectorEnv):
-    """procgen's native gym3 vector env behind gymnasium's VectorEnv API.
+def procgen_games(num, args, num_levels, start_level, seed, **kwargs):
+    """num games of --env-id and --distribution-mode in procgen's own gym3 vector env."""
+    with contextlib.redirect_stderr(io.StringIO()):  # procgen imports old gym, which prints a notice
+        from procgen import ProcgenGym3Env
+    where = {"num_levels": num_levels, "start_level": start_level, "distribution_mode": args.distribution_mode}
+    return ProcgenGym3Env(num=num, env_name=args.env_id, rand_seed=seed, **where, **kwargs)
 
-    Procgen resets a finished episode itself: the step that ends it returns the next episode's first frame
-    (SAME_STEP autoreset). Procgen does not expose the final frame, so ``info`` has no ``final_obs``;
-    ``info["level_seed"]`` gives each env's current level. Procgen cannot be reset or reseeded after it is
-    built: ``reset()`` returns the current observations.
-    """
+
+class ProcgenVectorEnv(gym.vector.VectorEnv):
+    """procgen's games behind gymnasium's VectorEnv API. Procgen resets a finished episode itself (SAME_STEP
+    autoreset, no final_obs); it cannot be reset or reseeded once built: reset() returns the current frames."""
 
     metadata = {"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP}
 
-    def __init__(self, num_envs, env_name, num_levels, start_level, distribution_mode, seed):
-        with contextlib.redirect_stderr(io.StringIO()):  # procgen imports old gym, which prints a notice
-            from procgen import ProcgenGym3Env
-        self.env = ProcgenGym3Env(
-            num=num_envs,
-            env_name=env_name,
-            num_levels=num_levels,
-            start_level=start_level,
-            distribution_mode=distribution_mode,
-            rand_seed=seed,
-        )
+    def __init__(self, num_envs, args, num_levels, start_level, seed):
+        self.env = procgen_games(num_envs, args, num_levels, start_level, seed)
         self.num_envs = num_envs
         self.single_observation_space = gym.spaces.Box(0, 255, (64, 64, 3), np.uint8)
         self.single_action_space = gym.spaces.Discrete(15)
@@ -660,7 +477,7 @@ class ProcgenVectorEnv(gym.vector.VectorEnv):
 
 
 def make_train_envs(args, seed):
-    envs = ProcgenVectorEnv(args.num_envs, args.env_id, args.num_levels, args.start_level, args.distribution_mode, seed)
+    envs = ProcgenVectorEnv(args.num_envs, args, args.num_levels, args.start_level, seed)
     envs = gym.wrappers.vector.RecordEpisodeStatistics(envs)  # raw returns, before normalisation
     envs = gym.wrappers.vector.NormalizeReward(envs, gamma=args.gamma)
     return gym.wrappers.vector.ClipReward(envs, -10, 10)
@@ -668,15 +485,13 @@ def make_train_envs(args, seed):
 
 def make_test_envs(args, seed):
     """The full level distribution of the same mode; no reward normalisation."""
-    envs = ProcgenVectorEnv(args.num_eval_envs, args.env_id, 0, 0, args.distribution_mode, seed)
+    envs = ProcgenVectorEnv(args.num_eval_envs, args, 0, 0, seed)
     return gym.wrappers.vector.RecordEpisodeStatistics(envs)
 
 
 def evaluate_test_levels(agent, test_envs, test_obs, args, writer, global_step, autocast):
-    """--eval-steps steps of the test environments (the full level distribution), their episodes carried over
-    between evaluations and logged as charts/test_episodic_return. Returns the next test observations.
-    Actions are sampled with a generator of its own: how often the test levels are played (--eval-every,
-    the extra evaluation after the last update) changes nothing in training."""
+    """--eval-steps steps of the test levels, episodes carried over, logged as charts/test_*; the next observations.
+    A generator of its own: how often the test levels are played changes nothing in training."""
     generator = torch.Generator(device=test_obs.device).manual_seed(args.seed * 100_003 + global_step)
     with torch.inference_mode():
         for _ in range(args.eval_steps):
@@ -693,9 +508,8 @@ def evaluate_test_levels(agent, test_envs, test_obs, args, writer, global_step, 
 
 
 def keep_freed_memory():
-    """glibc gives every freed block over 32 MB back to the kernel, so each of the CNN's large activations and
-    gradients is paged in and zeroed anew (about 1 GB of page faults per 512 images, measured): the CNN's
-    forward and backward ran 1.4x faster on a CPU when freed memory stays in the heap. The numbers are the same."""
+    """Freed memory kept in the heap: glibc unmaps each freed block over 32 MB, so the CNN's activations were paged
+    in anew (1 GB of page faults per 512 images); kept, its pass runs 1.4x faster on a CPU, the same numbers."""
     if platform.libc_ver()[0] == "glibc":
         libc = ctypes.CDLL(None)
         libc.mallopt(-4, 0)  # M_MMAP_MAX: no block of its own mapping, so no block is unmapped when freed
@@ -708,8 +522,7 @@ def cpu_has_native_bf16():
 
 
 def native_bf16(device):
-    """Whether device runs bfloat16 natively, where bf16 autocast is the faster precision (a GPU from Ampere on;
-    on a CPU, scripts/bench_procgen.py measures 2-2.25x with AMX and 0.1-0.25x where bf16 is emulated)."""
+    """Whether device runs bfloat16 natively: a GPU from Ampere on, a CPU with AVX-512 BF16 or AMX."""
     return torch.cuda.is_bf16_supported() if device.type == "cuda" else cpu_has_native_bf16()
 
 
@@ -726,8 +539,7 @@ def vector_wrappers(envs):
 
 
 def env_state(envs):
-    """The episodes in progress of a wrapped ProcgenVectorEnv: each game's state (procgen's get_state, about
-    31 KB each) and the wrappers' EPISODE_ATTRIBUTES, by wrapper."""
+    """The episodes in progress: each game's procgen state and the wrappers' EPISODE_ATTRIBUTES."""
     state = {
         type(wrapper).__name__: {a: np.copy(getattr(wrapper, a)) for a in EPISODE_ATTRIBUTES if hasattr(wrapper, a)}
         for wrapper in vector_wrappers(envs)
@@ -736,8 +548,7 @@ def env_state(envs):
 
 
 def restore_episodes(checkpoint, envs, test_envs, device):
-    """(training observations, their done flags, test observations) to start from: the new environments', or
-    the episodes a checkpoint saved (env_state) put back, so that a resumed run logs what the unbroken one does."""
+    """(observations, done flags, test observations): the new environments', or the checkpoint's episodes put back."""
     saved, observations = checkpoint["episodes"] if checkpoint else {}, []
     for name, vector_env in (("train", envs), ("test", test_envs)):
         if saved:
@@ -751,23 +562,12 @@ def restore_episodes(checkpoint, envs, test_envs, device):
 
 
 class ProcgenRenderEnv(gym.Env):
-    """One Procgen env on the training levels with 512x512 rgb_array frames, for videos. Procgen cannot be
-    reset: an episode ends where procgen starts the next, so build one per episode."""
+    """One Procgen env with 512x512 rgb_array frames for videos; one per episode (procgen cannot reset)."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 15}
 
     def __init__(self, args, seed):
-        with contextlib.redirect_stderr(io.StringIO()):  # procgen imports old gym, which prints a notice
-            from procgen import ProcgenGym3Env
-        self.env = ProcgenGym3Env(
-            num=1,
-            env_name=args.env_id,
-            num_levels=args.num_levels,
-            start_level=args.start_level,
-            distribution_mode=args.distribution_mode,
-            rand_seed=seed,
-            render_mode="rgb_array",
-        )
+        self.env = procgen_games(1, args, args.num_levels, args.start_level, seed, render_mode="rgb_array")
         self.observation_space = gym.spaces.Box(0, 255, (64, 64, 3), np.uint8)
         self.action_space = gym.spaces.Discrete(15)
 
@@ -802,8 +602,7 @@ def make_render_env(args, seed):
 
 
 def video_episode(agent, args, iteration, autocast):
-    """(env, policy) of a video: a new render environment, the current policy with its actions sampled by a
-    generator of its own."""
+    """(env, policy) of a video: a new render environment, the policy sampled by a generator of its own."""
     generator = torch.Generator().manual_seed(args.seed * 100_003 + iteration)
     device = next(agent.parameters()).device
 
@@ -815,42 +614,147 @@ def video_episode(agent, args, iteration, autocast):
     return ProcgenRenderEnv(args, args.seed + iteration), policy
 
 
-def record_episode(env, policy, path, seed, max_steps=None):
-    """One episode of policy (observation -> action) on env, every frame from the reset on, as an MP4 at path
-    (H.264 through imageio-ffmpeg's ffmpeg; written to a temporary name, then renamed). Returns (return, frames)."""
-    import imageio_ffmpeg
-
-    tmp = f"{path}.tmp.mp4"
-    obs, _ = env.reset(seed=seed)
-    frame = np.ascontiguousarray(env.render())
-    fps = 1 / env.unwrapped.dt if getattr(env.unwrapped, "dt", None) else env.metadata.get("render_fps") or 30
-    video = imageio_ffmpeg.write_frames(tmp, frame.shape[1::-1], fps=fps, macro_block_size=1, ffmpeg_log_level="error")
-    total, steps, done = 0.0, 0, False
-    try:  # ffmpeg fails as a broken pipe or an IOError where the disk is full
-        video.send(None)
-        video.send(frame)
-        while not done and steps != max_steps:
-            obs, reward, terminated, truncated, _ = env.step(policy(obs))
-            video.send(np.ascontiguousarray(env.render()))
-            total, steps, done = total + float(reward), steps + 1, terminated or truncated
-        video.close()
-        os.replace(tmp, path)
-    except (OSError, RuntimeError) as e:
-        with contextlib.suppress(OSError):
-            os.remove(tmp)
-        raise SystemExit(f"{PROG}: error: could not write the video {path}: {str(e).splitlines()[0][:200]}") from None
-    return total, steps + 1
+# The plumbing: flags, run folders, checkpoints, logging. The same, to the character, in both scripts
+# (tests/test_twins.py).
 
 
-# Checkpoints
+class OneLineErrorParser(argparse.ArgumentParser):
+    """Bad input: one error line on stderr and exit status 2; a misspelt flag is told the nearest ones."""
 
-# Arguments that may change when a run is resumed (where it writes, what it records, how fast the same update
-# runs); every other one must match.
-RESUMABLE_CHANGES = set(
+    def error(self, message):
+        if message.startswith("unrecognized arguments: "):
+            typed = next((word.split("=")[0] for word in message.split()[2:] if word.startswith("--")), "")
+            flags = [s for a in self._actions for s in a.option_strings]
+            close = difflib.get_close_matches(typed, flags, n=3, cutoff=0.7)
+            message += f"; did you mean {' or '.join(close)}?" if close else ""
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
+class Number:
+    """An argparse type: an int or a float in an interval such as "[1, 1000]" or "(0, inf)", never nan or infinite."""
+
+    def __init__(self, kind, interval):
+        self.kind, self.interval = kind, interval
+        self.low, self.high = (float(bound) for bound in interval[1:-1].split(","))
+
+    def __call__(self, text):
+        try:
+            value = self.kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"expected {'an integer' if self.kind is int else 'a number'}, got {text!r}"
+            )
+        above = value >= self.low if self.interval[0] == "[" else value > self.low
+        below = value <= self.high if self.interval[-1] == "]" else value < self.high
+        if not (above and below and abs(value) < float("inf")):
+            raise argparse.ArgumentTypeError(f"must be in {self.interval}, got {text}")
+        return value
+
+
+SWITCH = argparse.BooleanOptionalAction
+# Every integer flag ends where the machine can still run it, so that no value accepted here overflows later.
+COUNT, NON_NEGATIVE_INT = Number(int, "[1, 1000000]"), Number(int, "[0, 1000000]")
+MANY, THREADS = Number(int, "[1, 4096]"), Number(int, "[1, 1024]")  # environments; torch threads
+TIMESTEPS, POSITIVE = Number(int, "[1, 1000000000000]"), Number(float, "(0, inf)")
+COEFFICIENT = Number(float, "[0, 1000]")  # a loss term's weight
+MAX_BATCH = 2**22  # steps per rollout, num-envs x num-steps
+# Where a run writes and what it records: (flag, type, default, help) as in build_parser
+RUN_FLAGS = [
+    ("--exp-name", str, os.path.basename(__file__)[: -len(".py")], "experiment name"),
+    ("--run-dir", str, "runs", "TensorBoard logs go to <run-dir>/<run name>"),
+    ("--run-name", str, None, "run folder name (default: <env>__<exp-name>__<method>__<seed>__<unix time>)"),
+    ("--resume", str, None, "a checkpoint path, or 'auto': the newest valid checkpoint of the same arguments"),
+    ("--replace-run", SWITCH, False, "a fresh start into a used run folder moves the old run aside first"),
+    ("--save-model", SWITCH, False, "write the final model to <run>/model.pt (for scripts/evaluate.py)"),
+    ("--capture-video", SWITCH, False, "record an episode to <run>/videos/ after update 1, every N and the last"),
+    ("--video-every", COUNT, 200, "updates between videos (--capture-video)"),
+    ("--video-max-steps", COUNT, None, "end a recorded episode after this many steps (default: the whole episode)"),
+    ("--track", SWITCH, False, "also log to Weights & Biases (WANDB_MODE=offline: a local run)"),
+    ("--wandb-project-name", str, "bae-ppo", "Weights & Biases project (--track)"),
+    ("--wandb-entity", str, None, "Weights & Biases team or user (--track)"),
+]
+# Flags that only some runs use: given to another, they would do nothing, and are refused.
+METHOD_FLAGS = {"bae": ("bae_num_augs", "bae_value_target", "bae_chunk"), "drac": ("drac_coef",)}
+VIDEO_FLAGS = ("video_every", "video_max_steps")
+
+
+def usage_error(message):
+    """Bad input found after parsing (an unknown environment, a checkpoint): the parser's error line."""
+    OneLineErrorParser(prog=PROG).error(message)
+
+
+def flag_parser(flags):
+    """The parser of a table of (flag, type: a Number, SWITCH, str or a tuple of choices, default, help)."""
+    p = OneLineErrorParser(prog=PROG, description=__doc__.splitlines()[0])
+    for flag, kind, default, text in flags:  # a flag whose default is None says its own in its help
+        how = {"action": SWITCH} if kind is SWITCH else {"choices": kind} if isinstance(kind, tuple) else {"type": kind}
+        p.add_argument(flag, default=default, help=text if default is None else f"{text} (default: %(default)s)", **how)
+    return p
+
+
+def flag_of(dest):
+    """The flag of an argument: --num-envs for num_envs."""
+    return f"--{dest.replace('_', '-')}"
+
+
+def augmentation_flags(kind, method_defaults):
+    """(flag, type, default, help) of each --aug-<parameter>, unset until check_args fills in --aug's."""
+    flags = []
+    for param, by_aug in augmentations.by_parameter(kind).items():
+        example, (low, high) = next(iter(by_aug.values())), augmentations.INTERVALS.get(param, (0, 1000))
+        text = ", ".join(f"{default} for {name}" for name, default in by_aug.items())
+        text += "".join(f"; {method}: {own[param]}" for method, own in method_defaults.items() if param in own)
+        kind_of = SWITCH if isinstance(example, bool) else Number(type(example), f"[{low}, {high}]")
+        flags.append((flag_of(f"aug_{param}"), kind_of, None, f"--aug's {param} (default: {text})"))
+    return flags
+
+
+def check_args(p, args, argv):
+    """The sizes the flags derive; one error line for sizes that do not fit, an idle flag or bad --aug parameters."""
+    args.batch_size = args.num_envs * args.num_steps
+    if args.batch_size % args.num_minibatches:
+        p.error(f"--num-minibatches {args.num_minibatches} does not divide the batch ({args.batch_size} steps)")
+    if args.total_timesteps < args.batch_size:
+        p.error(f"--total-timesteps {args.total_timesteps} is less than one rollout ({args.batch_size} steps)")
+    if args.batch_size > MAX_BATCH:
+        p.error(f"a rollout of num-envs x num-steps = {args.batch_size} steps is more than {MAX_BATCH} can hold")
+    args.minibatch_size = args.batch_size // args.num_minibatches
+    args.num_iterations = args.total_timesteps // args.batch_size
+    end = int(Number(int, SEED_RANGE).high)  # the seeds derived from --seed: + env index, + update, the test's
+    if args.seed + args.num_envs + args.num_iterations + TEST_SEED_OFFSET >= end:
+        p.error(f"--seed {args.seed}: the seeds the run derives from it (seed + envs + updates) reach {end}")
+    bare = build_parser()  # parses the flags given in argv, and no defaults
+    for action in bare._actions:
+        action.default = argparse.SUPPRESS
+    given = vars(bare.parse_args(argv))
+    for method, names in METHOD_FLAGS.items():
+        for name in (n for n in names if n in given and args.method != method):
+            p.error(f"{flag_of(name)} is for --method {method}: it does nothing with --method {args.method}")
+    for name in (n for n in given if args.method == "gae" and (n == "aug" or n.startswith("aug_"))):
+        p.error(f"{flag_of(name)} does nothing with --method gae, which uses no augmentation")
+    for name in (n for n in VIDEO_FLAGS if n in given and not args.capture_video):
+        p.error(f"{flag_of(name)} does nothing without --capture-video")
+    aug_given = {param: getattr(args, f"aug_{param}") for param in augmentations.by_parameter(AUG_KIND)}
+    label = lambda param: flag_of(f"aug_{param}")  # noqa: E731
+    try:
+        params = augmentations.resolve(args.aug, AUG_KIND, aug_given, METHOD_AUG_DEFAULTS.get(args.method, {}), label)
+    except ValueError as e:
+        p.error(str(e))
+    vars(args).update({f"aug_{param}": value for param, value in params.items()})
+
+
+def augmentation_params(args):
+    """--aug's parameters, from their flags."""
+    return {param: getattr(args, f"aug_{param}") for param in augmentations.parameters(args.aug)}
+
+
+# What may change when a run is resumed (where it writes, what it records, how fast the same update runs, the
+# platform, the sizes that follow from the flags compared) besides each script's own; every other argument must match.
+RESUMABLE_CHANGES = OWN_RESUMABLE | set(
     "resume replace_run run_name run_dir checkpoint_every save_model cuda num_threads git_commit track "
-    "wandb_project_name wandb_entity capture_video video_every video_max_steps".split()
-) | {"cpu", "cpu_capability", "native_bf16", "device"}  # the platform (machine())
-RESUMABLE_CHANGES |= {"bae_chunk", "update_chunk", "bf16"}  # this script's own
+    "wandb_project_name wandb_entity capture_video video_every video_max_steps cpu cpu_capability native_bf16 device "
+    "batch_size minibatch_size num_iterations".split()
+)
 # Besides tensors and plain containers, checkpoints and models hold numpy arrays and scalars (normalisation
 # statistics, numpy's RNG state). Loading allows these types and nothing else: a file that would run code is refused.
 NUMPY_TYPES = [
@@ -860,8 +764,6 @@ NUMPY_TYPES = [
     np.dtype,
     *(type(np.dtype(t)) for t in (np.float64, np.float32, np.uint32, np.int64, np.bool_)),
 ]
-
-
 RUN_FILES = ("events.out.tfevents.*", "checkpoints/update_*.pt", "model.pt")  # what makes a folder a run's
 
 
@@ -869,14 +771,23 @@ class CheckpointError(Exception):
     pass
 
 
-def machine(device):
-    """The platform a run (or its resumed part) runs on: the CPU's model name, the instruction set torch
-    dispatches to, whether oneDNN runs bfloat16 natively, and the torch device."""
+def provenance(device):
+    """What a run (or its resumed part) ran: the commit of this file's checkout ('-dirty' if tracked files changed,
+    None outside git), the CPU, the instruction set torch dispatches to, native bf16, the device."""
+    git = ["git", "-C", os.path.dirname(os.path.abspath(__file__))]
+    try:
+        head, changed = (
+            subprocess.run(git + command, capture_output=True, text=True, check=True).stdout.strip()
+            for command in (["rev-parse", "HEAD"], ["status", "--porcelain", "--untracked-files=no"])
+        )
+        commit = head + ("-dirty" if changed else "")
+    except (OSError, subprocess.CalledProcessError):
+        commit = None
     cpu = None
-    with contextlib.suppress(OSError):
-        with open("/proc/cpuinfo") as f:
-            cpu = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), None)
+    with contextlib.suppress(OSError), open("/proc/cpuinfo") as f:
+        cpu = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), None)
     return {
+        "git_commit": commit,
         "cpu": cpu or platform.processor() or platform.machine(),
         "cpu_capability": torch.backends.cpu.get_cpu_capability(),
         "native_bf16": torch.ops.mkldnn._is_mkldnn_bf16_supported(),
@@ -884,40 +795,22 @@ def machine(device):
     }
 
 
-def git_commit():
-    """The commit of this file's checkout, with '-dirty' if tracked files changed; None outside git."""
-
-    def git(*command):
-        folder = os.path.dirname(os.path.abspath(__file__))
-        return subprocess.run(
-            ["git", "-C", folder, *command], capture_output=True, text=True, check=True
-        ).stdout.strip()
-
-    try:
-        return git("rev-parse", "HEAD") + ("-dirty" if git("status", "--porcelain", "--untracked-files=no") else "")
-    except (OSError, subprocess.CalledProcessError):
-        return None
-
-
 def save_atomically(obj, path, on_failure=""):
-    """Write to a temporary file, then rename: a kill never leaves a half-written file. A write that fails (a
-    full disk) removes the temporary file and exits with one line, ending with on_failure."""
+    """torch.save to a temporary file, then renamed; a failed write exits with one line ending with on_failure."""
     data = io.BytesIO()
     torch.save(obj, data)  # in memory first: torch's file writer reports a full disk as an iostream error
-    tmp = f"{path}.tmp"
     try:
-        with open(tmp, "wb") as f:
+        with open(f"{path}.tmp", "wb") as f:
             f.write(data.getbuffer())
-        os.replace(tmp, path)
+        os.replace(f"{path}.tmp", path)
     except OSError as e:
         with contextlib.suppress(OSError):
-            os.remove(tmp)
+            os.remove(f"{path}.tmp")
         raise SystemExit(f"{PROG}: error: could not write {path}: {e.strerror}{on_failure}") from None
 
 
 def load_checkpoint(path):
-    """A checkpoint or model file, loaded without running code (weights_only); bad ones raise CheckpointError
-    with what the file is and what to pass instead."""
+    """A checkpoint or model, loaded without running code (weights_only); CheckpointError says what a bad one is."""
     if os.path.isdir(path):
         raise CheckpointError(f"{path} is a folder: pass a file in it, such as <run>/checkpoints/update_<N>.pt")
     if not os.path.exists(path):
@@ -951,22 +844,18 @@ def load_checkpoint(path):
 
 
 def argument_conflicts(saved, current):
-    """The flags that differ from the checkpoint's and may not. The budget may: with a constant learning rate
-    nothing depends on it, so a run continued to a larger --total-timesteps is the run started with it."""
-    derived = {"batch_size", "minibatch_size", "num_iterations"}  # they follow from the flags compared
-    changeable = RESUMABLE_CHANGES | derived | (set() if current["anneal_lr"] else {"total_timesteps"})
+    """The flags that differ from the checkpoint's and may not (the budget may if the learning rate is constant)."""
+    free = RESUMABLE_CHANGES | (set() if current["anneal_lr"] else {"total_timesteps"})
+    why = {"total_timesteps": "; --anneal-lr makes the schedule depend on it"}
     return [
-        f"--{k.replace('_', '-')} {current[k]} (checkpoint: {saved.get(k)}"
-        + ("; --anneal-lr makes the schedule depend on it)" if k == "total_timesteps" else ")")
+        f"{flag_of(k)} {current[k]} (checkpoint: {saved.get(k)}{why.get(k, '')})"
         for k in sorted(current)
-        if k not in changeable and saved.get(k) != current[k]
+        if k not in free and saved.get(k) != current[k]
     ]
 
 
 def find_checkpoint(args):
-    """The checkpoint to resume and its path: --resume PATH, or for 'auto' the newest valid one under
-    --run-dir (of --run-name if given) whose arguments match; (None, None) when there is none."""
-    current = vars(args)
+    """(checkpoint, path) of --resume PATH, or for 'auto' the newest valid one of these arguments, or (None, None)."""
     if args.resume != "auto":
         checkpoint = load_checkpoint(args.resume)
         if "iteration" not in checkpoint:
@@ -974,58 +863,54 @@ def find_checkpoint(args):
                 f"{args.resume} is a final model (--save-model), not a checkpoint: resume from "
                 "<run>/checkpoints/update_<N>.pt, or with --resume auto"
             )
-        conflicts = argument_conflicts(checkpoint["args"], current)
-        if conflicts:
+        if conflicts := argument_conflicts(checkpoint["args"], vars(args)):
             raise CheckpointError(f"arguments conflict with checkpoint {args.resume}: {'; '.join(conflicts)}")
         return checkpoint, args.resume
-    pattern = os.path.join(args.run_dir, args.run_name or "*", "checkpoints", "update_*.pt")
-    conflicts = None
-    for path in sorted(glob.glob(pattern), key=os.path.getmtime, reverse=True):
+    first_conflicts = None
+    paths = glob.glob(os.path.join(args.run_dir, args.run_name or "*", "checkpoints", "update_*.pt"))
+    for path in sorted(paths, key=os.path.getmtime, reverse=True):
         try:
             checkpoint = load_checkpoint(path)
         except CheckpointError as e:
             print(f"{e}; trying an older one", file=sys.stderr)
             continue
-        conflicts = conflicts or argument_conflicts(checkpoint["args"], current)
-        if not argument_conflicts(checkpoint["args"], current):
+        if not (conflicts := argument_conflicts(checkpoint["args"], vars(args))):
             return checkpoint, path
-    if args.run_name is not None and conflicts:  # the named run exists: never start another run in its folder
-        raise CheckpointError(f"arguments conflict with run {args.run_name}'s checkpoints: {'; '.join(conflicts)}")
+        first_conflicts = first_conflicts or conflicts
+    if args.run_name is not None and first_conflicts:  # the named run exists: never start another run in its folder
+        raise CheckpointError(
+            f"arguments conflict with run {args.run_name}'s checkpoints: {'; '.join(first_conflicts)}"
+        )
     return None, None
 
 
-def resolve_run(args):
-    """(checkpoint to resume or None, run dir, run name). The run folder is --run-dir/--run-name where named,
-    else the checkpoint's own, never the folder its arguments name (a copied or renamed run writes where it now
-    is), else a new name. Bad input exits with one line."""
-    checkpoint, run_dir, run_name = None, args.run_dir, args.run_name
-    if run_name is not None and (not run_name.strip() or os.sep in run_name or run_name in (".", "..")):
-        usage_error(f"--run-name {run_name!r}: give a folder name (no '{os.sep}', not empty)")
+def run_folder(args):
+    """(checkpoint to resume or None, run folder), args.run_dir and args.run_name set to it, or one error line before
+    any environment is built. The folder is --run-dir/--run-name where named, else the checkpoint's own (a copied or
+    renamed run writes where it now is), else a new name. A folder that holds a run's files (RUN_FILES) is written
+    only by a resume from its checkpoint: a fresh start into it is refused, or with --replace-run moves it aside."""
+    checkpoint, name = None, args.run_name
+    if name is not None and (not name.strip() or os.sep in name or name in (".", "..")):
+        usage_error(f"--run-name {name!r}: give a folder name (no '{os.sep}', not empty)")
     if args.resume is not None:
         try:
             checkpoint, path = find_checkpoint(args)
         except CheckpointError as e:
             usage_error(str(e))
-    if checkpoint is not None and run_name is None:
+    if checkpoint is not None and name is None:
         checkpoints_dir = os.path.dirname(os.path.abspath(path))
         if os.path.basename(checkpoints_dir) != "checkpoints":
             usage_error(f"{path} is not in a run's checkpoints folder: name the run to continue with --run-name")
-        run_dir, run_name = os.path.split(os.path.dirname(checkpoints_dir))
+        args.run_dir, args.run_name = os.path.split(os.path.dirname(checkpoints_dir))
     if checkpoint is not None and checkpoint["iteration"] > args.num_iterations:
         usage_error(
             f"the checkpoint is after update {checkpoint['iteration']}, past --total-timesteps "
             f"{args.total_timesteps} ({args.num_iterations} updates)"
         )
-    if run_name is None:
-        run_name = f"{args.env_id.replace('/', '-')}__{args.exp_name}__{args.method}__{args.seed}__{int(time.time())}"
-    return checkpoint, run_dir, run_name
-
-
-def writable_run_folder(args, checkpoint):
-    """<run-dir>/<run name>; one error line where it cannot be created or written, checked before any env is
-    built (and removed again if new: a run refused later leaves nothing). A folder belongs to one run: one that
-    holds a run's files (RUN_FILES) is written only by a resume from its checkpoint; a fresh start into it is
-    refused, or with --replace-run moves the old run aside first."""
+    if args.run_name is None:
+        args.run_name = (
+            f"{args.env_id.replace('/', '-')}__{args.exp_name}__{args.method}__{args.seed}__{int(time.time())}"
+        )
     run_path = os.path.join(args.run_dir, args.run_name)
     if checkpoint is None and any(glob.glob(os.path.join(run_path, files)) for files in RUN_FILES):
         if not args.replace_run:
@@ -1045,9 +930,9 @@ def writable_run_folder(args, checkpoint):
             f.flush()
     except OSError as e:
         usage_error(f"cannot write the run folder {run_path}: {e.strerror}")
-    if new:
+    if new:  # made for the check only: a run refused later leaves nothing
         os.rmdir(run_path)
-    return run_path
+    return checkpoint, run_path
 
 
 # How a checkpoint reads and restores each kind of state: (type, read, restore). Restored in place: compiled CUDA
@@ -1068,8 +953,7 @@ def tensors_of(state):
 
 
 def checkpoint_state(args, iteration, global_step, stateful, generators):
-    """What a checkpoint holds: the arguments, the progress, the state of stateful's objects and of every random
-    number generator: python's, numpy's, torch's, CUDA's and the script's own (generators)."""
+    """A checkpoint: the arguments, the progress, stateful's objects' state and every random number generator's."""
     read = lambda obj: next(read for kind, read, _ in STATE_KINDS if isinstance(obj, kind))(obj)  # noqa: E731
     cuda = torch.cuda.get_rng_state_all() if torch.cuda.is_available() and args.cuda else None
     rng = {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state(), "cuda": cuda}
@@ -1079,8 +963,7 @@ def checkpoint_state(args, iteration, global_step, stateful, generators):
 
 
 def restore_state(checkpoint, stateful, generators, run_path, args):
-    """Put a checkpoint's state (checkpoint_state) back into a new run's objects and say so; the first update to
-    run and the step count."""
+    """A checkpoint's state put back into a new run's objects; the first update to run and the step count."""
     restore = lambda obj, s: next(put for kind, _, put in STATE_KINDS if isinstance(obj, kind))(obj, s)  # noqa: E731
     try:
         for name, obj in stateful.items():
@@ -1094,12 +977,9 @@ def restore_state(checkpoint, stateful, generators, run_path, args):
             torch.cuda.set_rng_state_all(checkpoint["rng"]["cuda"])
     except (KeyError, IndexError, TypeError, ValueError, RuntimeError) as e:
         usage_error(f"the checkpoint's state does not fit this run: {type(e).__name__} {str(e).splitlines()[0][:160]}")
-    resumed, written_by = (
-        f"after update {checkpoint['iteration']} (step {checkpoint['global_step']})",
-        checkpoint["args"].get("git_commit"),
-    )
-    print(f"resuming {run_path} {resumed}; {RESUMED_EPISODES}")
-    if written_by != args.git_commit:
+    step = checkpoint["global_step"]
+    print(f"resuming {run_path} after update {checkpoint['iteration']} (step {step}); {RESUMED_EPISODES}")
+    if (written_by := checkpoint["args"].get("git_commit")) != args.git_commit:
         print(
             f"warning: the checkpoint was written by commit {written_by}, this code is {args.git_commit}",
             file=sys.stderr,
@@ -1108,8 +988,7 @@ def restore_state(checkpoint, stateful, generators, run_path, args):
 
 
 def write_checkpoint(checkpoint_dir, iteration, state, writer):
-    """state as <checkpoint_dir>/update_<iteration>.pt once the logs it covers are on disk; keeps the newest
-    two (the older is the fallback if the newest is damaged). Returns its path."""
+    """state as <checkpoint_dir>/update_<iteration>.pt once the logs are on disk; the newest two are kept."""
     os.makedirs(checkpoint_dir, exist_ok=True)
     writer.flush()
     path = os.path.join(checkpoint_dir, f"update_{iteration:06d}.pt")
@@ -1123,12 +1002,8 @@ def write_checkpoint(checkpoint_dir, iteration, state, writer):
     return path
 
 
-# Logging, videos, signals and the finite checks
-
-
 def log_episodes(writer, infos, global_step, recent_returns=None, prefix="charts/"):
-    """The episodes that ended at this step (RecordEpisodeStatistics' info["episode"]); their returns are
-    also appended to recent_returns."""
+    """The episodes that ended at this step (info['episode']), their returns appended to recent_returns."""
     if "episode" not in infos:
         return
     for i in np.flatnonzero(infos["_episode"]):
@@ -1139,14 +1014,13 @@ def log_episodes(writer, infos, global_step, recent_returns=None, prefix="charts
 
 
 def update_scalars(lr, sps, minibatch_stats, values, returns, bae_stats):
-    """One update's scalars under CleanRL's names: {tag: value}, the losses of its last minibatch and the mean
-    clipfrac of all; the device's scalars cross to the host at once."""
+    """One update's {tag: value} under CleanRL's names: the last minibatch's losses, the mean clipfrac of all."""
     stats = minibatch_stats[-1]
     losses = ("value_loss", "policy_loss", "entropy", "old_approx_kl", "approx_kl", "drac_policy_reg", "drac_value_reg")
     on_device = {f"charts/bae_{name}": value for name, value in bae_stats.items()}
     on_device |= {f"losses/{name}": stats[name] for name in losses if name in stats}
     on_device["losses/clipfrac"] = torch.stack([mb["clipfrac"] for mb in minibatch_stats]).mean()
-    scalars = dict(zip(on_device, torch.stack([value.float() for value in on_device.values()]).tolist()))
+    scalars = dict(zip(on_device, torch.stack([value.float() for value in on_device.values()]).tolist()))  # one sync
     y_pred, y_true = values.reshape(-1).cpu().numpy(), returns.reshape(-1).cpu().numpy()
     var_y = np.var(y_true)
     scalars["losses/explained_variance"] = np.nan if var_y == 0 else 1 - np.var(y_true - y_pred) / var_y
@@ -1154,10 +1028,22 @@ def update_scalars(lr, sps, minibatch_stats, values, returns, bae_stats):
     return scalars
 
 
+def check_finite(minibatch_stats, agent, iteration, last_checkpoint):
+    """Stop where an update's loss or parameters are not finite, naming the first bad minibatch's terms: one sync."""
+    losses = torch.stack([stats["loss"] for stats in minibatch_stats])
+    if torch.isfinite(losses).all() & torch.stack([torch.isfinite(p).all() for p in agent.parameters()]).all():
+        return
+    bad_stats = next((stats for stats in minibatch_stats if not torch.isfinite(stats["loss"])), None)
+    if bad_stats is None:
+        what = f"parameters after update {iteration}"
+    else:
+        bad = [name for name, value in bad_stats.items() if name != "loss" and not torch.isfinite(value)]
+        what = f"{', '.join(bad) or 'loss (every term finite)'} at update {iteration}"
+    raise SystemExit(f"{PROG}: error: non-finite {what}; stopped, last good checkpoint: {last_checkpoint}")
+
+
 class RunOutputs:
-    """What a run writes into its folder: TensorBoard logs (mirrored to W&B with --track), videos, checkpoints
-    and the final model; and its stop signals: SIGINT or SIGTERM finishes the update, checkpoints and exits,
-    a second exits at once."""
+    """What a run writes (logs, W&B, videos, checkpoints, model) and its stop signals (SIGINT, SIGTERM)."""
 
     def __init__(self, args, path, checkpoint):
         self.args, self.path, self.last_checkpoint, self.stop_signal, self.tracking = args, path, None, [], None
@@ -1168,30 +1054,26 @@ class RunOutputs:
             where = {"project": args.wandb_project_name, "entity": args.wandb_entity, "name": args.run_name}
             how = {"resume": "allow", "config": vars(args), "sync_tensorboard": True, "save_code": True}
             self.tracking = wandb.init(**where, id=run_id, **how)
-        # On resume the writer drops what the stopped run logged after its checkpoint.
-        self.writer = SummaryWriter(path, purge_step=checkpoint["global_step"] + 1 if checkpoint else None)
+        start = checkpoint["global_step"] + 1 if checkpoint else None  # a resume drops what was logged after it
+        self.writer = SummaryWriter(path, purge_step=start)
         if checkpoint is None:
             table = "\n".join(f"|{k}|{v}|" for k, v in sorted(vars(args).items()))
             self.writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + table)
-        where = ", ".join(
-            f"{k} {getattr(args, k)}"
-            for k in ("cpu", "cpu_capability", "native_bf16", "device", "bf16")
-            if hasattr(args, k)
+        where = ("cpu", "cpu_capability", "native_bf16", "device", "bf16")  # this start's platform
+        self.writer.add_text(
+            "platform", ", ".join(f"{k} {getattr(args, k)}" for k in where if hasattr(args, k)), start or 0
         )
-        self.writer.add_text("platform", where, checkpoint["global_step"] + 1 if checkpoint else 0)  # this start's
         self.handlers = {sig: signal.signal(sig, self.request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
 
     def request_stop(self, signum, frame):
-        if self.stop_signal:
+        if self.stop_signal:  # a second signal: exit now
             raise SystemExit(128 + signum)
         self.stop_signal.append(signum)
         message = f"{signal.Signals(signum).name}: finishing this update, then checkpoint and exit"
         print(f"{message} (send it again to exit now)", file=sys.stderr, flush=True)
 
     def end_update(self, iteration, global_step, scalars, recent_returns, video, state):
-        """The end of every update: its scalars and progress line; a video (--capture-video) of video()'s
-        (env, policy); a checkpoint of state() every --checkpoint-every updates, after the last and on a stop
-        signal. True when a stop signal ends the run here."""
+        """An update's scalars and progress; a video and a checkpoint when due. True if a stop signal ends the run."""
         args = self.args
         for tag, value in scalars.items():
             self.writer.add_scalar(tag, value, global_step)
@@ -1231,29 +1113,36 @@ class RunOutputs:
             sys.exit(128 + self.stop_signal[0])
 
 
-def check_finite(minibatch_stats, agent, iteration, last_checkpoint):
-    """Stop when an update's loss or parameters are not finite, naming the non-finite terms of its first bad
-    minibatch: one host sync per update."""
-    losses = torch.stack([stats["loss"] for stats in minibatch_stats])
-    if torch.isfinite(losses).all() & torch.stack([torch.isfinite(p).all() for p in agent.parameters()]).all():
-        return
-    bad_stats = next((stats for stats in minibatch_stats if not torch.isfinite(stats["loss"])), None)
-    if bad_stats is None:
-        what = f"parameters after update {iteration}"
-    else:
-        bad = [name for name, value in bad_stats.items() if name != "loss" and not torch.isfinite(value)]
-        what = f"{', '.join(bad) or 'loss (every term finite)'} at update {iteration}"
-    raise SystemExit(f"{PROG}: error: non-finite {what}; stopped, last good checkpoint: {last_checkpoint}")
+def record_episode(env, policy, path, seed, max_steps=None):
+    """One episode of policy on env as an H.264 MP4 at path, written atomically; (return, frames)."""
+    import imageio_ffmpeg
+
+    tmp = f"{path}.tmp.mp4"
+    obs, _ = env.reset(seed=seed)
+    frame = np.ascontiguousarray(env.render())
+    fps = 1 / env.unwrapped.dt if getattr(env.unwrapped, "dt", None) else env.metadata.get("render_fps") or 30
+    video = imageio_ffmpeg.write_frames(tmp, frame.shape[1::-1], fps=fps, macro_block_size=1, ffmpeg_log_level="error")
+    total, steps, done = 0.0, 0, False
+    try:  # ffmpeg fails as a broken pipe or an IOError where the disk is full
+        video.send(None)
+        video.send(frame)
+        while not done and steps != max_steps:
+            obs, reward, terminated, truncated, _ = env.step(policy(obs))
+            video.send(np.ascontiguousarray(env.render()))
+            total, steps, done = total + float(reward), steps + 1, terminated or truncated
+        video.close()
+        os.replace(tmp, path)
+    except (OSError, RuntimeError) as e:
+        with contextlib.suppress(OSError):
+            os.remove(tmp)
+        raise SystemExit(f"{PROG}: error: could not write the video {path}: {str(e).splitlines()[0][:200]}") from None
+    return total, steps + 1
 
 
 def main_with_full_disk_in_one_line(argv=None):
-    """main(argv), with a full disk while the logs or a video are written said in one line (a checkpoint says it
-    itself, keeping the last good one): the event writer's thread is kept quiet, its error raised in main."""
-    threading.excepthook = lambda hook: (
-        None
-        if issubclass(hook.exc_type, OSError)
-        else sys.__excepthook__(hook.exc_type, hook.exc_value, hook.exc_traceback)
-    )
+    """main(argv), with a full disk said in one line (the event writer's thread kept quiet)."""
+    default_hook = threading.excepthook
+    threading.excepthook = lambda hook: None if issubclass(hook.exc_type, OSError) else default_hook(hook)
     try:
         main(argv)
     except OSError as e:

@@ -99,11 +99,9 @@ def evaluate_procgen(train_args, saved, args):
         agent = UniformPolicy()
     else:
         agent = load_agent(ppo_procgen_bae.Agent(15).to(memory_format=torch.channels_last), saved, args.model)
-    game, mode = train_args["env_id"], train_args["distribution_mode"]
-    levels = ppo_procgen_bae.ProcgenVectorEnv(
-        args.episodes, game, train_args["num_levels"], train_args["start_level"], mode, args.seed
-    )
-    everything = ppo_procgen_bae.ProcgenVectorEnv(args.episodes, game, 0, 0, mode, args.seed)
+    game, train = train_args["env_id"], argparse.Namespace(**train_args)
+    levels = ppo_procgen_bae.ProcgenVectorEnv(args.episodes, train, train.num_levels, train.start_level, args.seed)
+    everything = ppo_procgen_bae.ProcgenVectorEnv(args.episodes, train, 0, 0, args.seed)
     sample = not args.greedy or args.uniform_random  # equal logits: sampling is uniform, argmax is action 0
     if args.video:  # one episode on the training levels
 
@@ -112,10 +110,9 @@ def evaluate_procgen(train_args, saved, args):
             logits = agent(torch.as_tensor(obs)[None])[0]
             return (torch.distributions.Categorical(logits=logits).sample() if sample else logits.argmax(-1)).item()
 
-        video_args = argparse.Namespace(**train_args)
-        ppo_procgen_bae.make_render_env(video_args, args.seed)
+        ppo_procgen_bae.make_render_env(train, args.seed)
         episode_return, frames = ppo_procgen_bae.record_episode(
-            ppo_procgen_bae.ProcgenRenderEnv(video_args, args.seed), policy, args.video, args.seed
+            ppo_procgen_bae.ProcgenRenderEnv(train, args.seed), policy, args.video, args.seed
         )
         print(f"video: {args.video} ({frames} frames, return {episode_return:.1f})")
     return {

@@ -4,6 +4,8 @@ import pytest
 import torch
 
 import augmentations
+import ppo_continuous_bae
+import ppo_procgen_bae
 
 
 def gen(seed=0):
@@ -148,16 +150,27 @@ def test_make_binds_the_parameters_and_refuses_one_the_augmentation_does_not_tak
         augmentations.make("amplitude_scale", "vector", low=2.0, std=5.0)
 
 
-def test_parameter_flags_list_every_parameter_of_a_kind_with_each_augmentations_default():
-    flags = augmentations.parameter_flags("vector", {"bae": {"low": 0.8}})
-    assert set(flags) == {"low", "high", "per_sample", "std"}
-    assert flags["low"] == (0.6, "[0, 1000]", "0.6 for amplitude_scale; bae: 0.8")
-    assert flags["std"] == (0.1, "[0, 1000]", "0.1 for gaussian_noise")
-    assert augmentations.parameter_flags("image", {})["p"] == (0.3, "[0, 1]", "0.3 for grayscale, 0.5 for flip")
+def test_by_parameter_lists_every_parameter_of_a_kind_with_each_augmentations_default():
+    assert augmentations.by_parameter("vector") == {
+        "low": {"amplitude_scale": 0.6},
+        "high": {"amplitude_scale": 1.2},
+        "per_sample": {"amplitude_scale": False},
+        "std": {"gaussian_noise": 0.1},
+    }
+    assert augmentations.by_parameter("image")["p"] == {"grayscale": 0.3, "flip": 0.5}
+
+
+def test_the_scripts_aug_flags_say_each_default_the_methods_own_and_take_the_interval():
+    continuous = {a.dest: a for a in ppo_continuous_bae.build_parser()._actions}
+    assert continuous["aug_low"].help == "--aug's low (default: 0.6 for amplitude_scale; bae: 0.8)"
+    assert continuous["aug_std"].type.interval == "[0, 1000]" and continuous["aug_std"].default is None
+    procgen = {a.dest: a for a in ppo_procgen_bae.build_parser()._actions}
+    assert procgen["aug_p"].help == "--aug's p (default: 0.3 for grayscale, 0.5 for flip)"
+    assert procgen["aug_p"].type.interval == "[0, 1]" and procgen["aug_kernel_size"].type.interval == "[1, 64]"
 
 
 def test_resolve_fills_in_the_given_then_the_methods_then_the_augmentations_defaults():
-    unset = dict.fromkeys(augmentations.parameter_flags("vector", {}))
+    unset = dict.fromkeys(augmentations.by_parameter("vector"))
     params = augmentations.resolve("amplitude_scale", "vector", unset | {"high": 1.5}, {"low": 0.8})
     assert params == {"low": 0.8, "high": 1.5, "per_sample": False}
     assert augmentations.resolve("gaussian_noise", "vector", unset, {"low": 0.8}) == {"std": 0.1}
@@ -166,18 +179,18 @@ def test_resolve_fills_in_the_given_then_the_methods_then_the_augmentations_defa
 @pytest.mark.parametrize(
     "name, kind, given, message",
     [
-        ("amplitude_scale", "vector", {"std": 0.5}, "--aug-std does not apply to --aug amplitude_scale"),
-        ("amplitude_scale", "vector", {"low": 2.0}, "--aug-low 2.0 is above --aug-high 1.2"),
-        ("cutout", "image", {"box_min": 9, "box_max": 8}, "--aug-box-min 9 is above --aug-box-max 8"),
-        ("random_conv", "image", {"kernel_size": 4}, "--aug random_conv cannot run with {'kernel_size': 4}"),
+        ("amplitude_scale", "vector", {"std": 0.5}, "<std> does not apply to augmentation amplitude_scale"),
+        ("amplitude_scale", "vector", {"low": 2.0}, "<low> 2.0 is above <high> 1.2"),
+        ("cutout", "image", {"box_min": 9, "box_max": 8}, "<box_min> 9 is above <box_max> 8"),
+        ("random_conv", "image", {"kernel_size": 4}, "augmentation random_conv cannot run with {'kernel_size': 4}"),
         ("rotate", "image", {"p": 0.2}, "(it takes: nothing)"),
         ("cutout", "vector", {}, "is for image observations"),
     ],
 )
-def test_resolve_refuses_in_the_flags_words(name, kind, given, message):
-    unset = dict.fromkeys(augmentations.parameter_flags(kind, {}))
+def test_resolve_refuses_in_one_line_naming_each_parameter_by_its_label(name, kind, given, message):
+    unset = dict.fromkeys(augmentations.by_parameter(kind))
     with pytest.raises(ValueError) as error:
-        augmentations.resolve(name, kind, unset | given, {})
+        augmentations.resolve(name, kind, unset | given, {}, label=lambda param: f"<{param}>")
     assert message in str(error.value) and "\n" not in str(error.value)
 
 

@@ -318,10 +318,14 @@ def test_same_seed_gives_identical_first_update(tmp_path):
         (["--aug-low", "2", "--aug-high", "1"], "--aug-low 2.0 is above --aug-high 1.0"),
         (
             ["--aug-std", "0.5"],
-            "--aug-std does not apply to --aug amplitude_scale (it takes: --aug-low, --aug-high, --aug-per-sample)",
+            "--aug-std does not apply to augmentation amplitude_scale "
+            "(it takes: --aug-low, --aug-high, --aug-per-sample)",
         ),
-        (["--aug", "gaussian_noise", "--aug-high", "2"], "--aug-high does not apply to --aug gaussian_noise"),
-        (["--aug", "gaussian_noise", "--no-aug-per-sample"], "--aug-per-sample does not apply to --aug gaussian_noise"),
+        (["--aug", "gaussian_noise", "--aug-high", "2"], "--aug-high does not apply to augmentation gaussian_noise"),
+        (
+            ["--aug", "gaussian_noise", "--no-aug-per-sample"],
+            "--aug-per-sample does not apply to augmentation gaussian_noise",
+        ),
     ],
 )
 def test_bad_input_one_error_line_exit_2_before_any_env(flags, message, monkeypatch, capsys):

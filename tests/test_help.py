@@ -2,6 +2,7 @@
 
 import glob
 import os
+import re
 import subprocess
 import sys
 
@@ -32,4 +33,6 @@ def test_help(script):
     else:
         assert result.stdout.startswith("usage: ")
         flat = " ".join(result.stdout.split())  # argparse wraps help lines
-        assert "(default: None)" not in flat, "a default printed twice, or printed as None"
+        assert "(default: None)" not in flat, "a default printed as None"
+        entries = re.split(r"\n  (?=-)", result.stdout)  # one per option: its flags, then its wrapped help
+        assert not [entry for entry in entries if entry.count("(default:") > 1], "a default printed twice"

@@ -176,7 +176,10 @@ def test_observations_are_uint8_nhwc_and_model_takes_them():
         (["--num-minibatches", "7"], "does not divide the batch"),
         (["--distribution-mode", "medium"], "invalid choice: 'medium'"),
         (["--aug-box-min", "30", "--aug-box-max", "10"], "--aug-box-min 30 is above --aug-box-max 10"),
-        (["--aug-pad", "2"], "--aug-pad does not apply to --aug cutout_color (it takes: --aug-box-min, --aug-box-max"),
+        (
+            ["--aug-pad", "2"],
+            "--aug-pad does not apply to augmentation cutout_color (it takes: --aug-box-min, --aug-box-max",
+        ),
         (["--aug", "flip", "--aug-p", "1.5"], "argument --aug-p: must be in [0, 1], got 1.5"),
         (["--aug", "random_conv", "--aug-kernel-size", "4"], "random_conv's kernel_size must be odd"),
         (["--aug", "random_conv", "--aug-kernel-size", "0"], "argument --aug-kernel-size: must be in [1, 64], got 0"),

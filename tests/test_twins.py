@@ -22,6 +22,7 @@ MUST_DIFFER = {
     "RESUMED_EPISODES": "a simulator's state cannot be saved through gymnasium; procgen saves each game's",
     "SEED_RANGE": "procgen's seeds are C ints, numpy's below 2**32",
     "TEST_SEED_OFFSET": "Procgen's test levels are seeded apart from the training ones; continuous control has none",
+    "OWN_RESUMABLE": "each script's own speed flags (torch.compile; the CNN's chunks and precision)",
     "build_parser": "each script's flags and the paper's per-task defaults (the shared flags: the test below)",
     "parse_args": "the continuous script's environments come from gymnasium's registry, Procgen's are a choice",
     "make_render_env": "DeepMind Control and PyBullet render through gymnasium; Procgen through its own env",
@@ -53,8 +54,6 @@ def definitions(module):
 SOURCES = [definitions(module) for module in TWINS]
 BOTH = set(SOURCES[0]) & set(SOURCES[1])
 SHARED = sorted(BOTH - set(MUST_DIFFER))
-# Resumable arguments only one script has.
-OWN_RESUMABLE = {ppo_continuous_bae: {"compile"}, ppo_procgen_bae: {"bae_chunk", "update_chunk", "bf16"}}
 
 
 def test_every_exemption_names_a_definition_both_scripts_have():
@@ -67,12 +66,11 @@ def test_every_definition_and_constant_both_scripts_have_is_identical(name):
     assert continuous == procgen, f"{name} differs between the two scripts (or add it to MUST_DIFFER, with its reason)"
 
 
-def test_resumable_arguments_differ_only_by_each_scripts_own():
-    continuous, procgen = (module.RESUMABLE_CHANGES - OWN_RESUMABLE[module] for module in TWINS)
-    assert continuous == procgen
-    for module in TWINS:
-        assert OWN_RESUMABLE[module] <= module.RESUMABLE_CHANGES
-        assert OWN_RESUMABLE[module] <= {a.dest for a in module.build_parser()._actions}
+def test_each_scripts_own_resumable_arguments_are_flags_of_that_script_only():
+    """RESUMABLE_CHANGES is shared source (above); what a resume may change besides is each script's own flags."""
+    flags = [{a.dest for a in module.build_parser()._actions} for module in TWINS]
+    for module, own, other in ((TWINS[0], flags[0], flags[1]), (TWINS[1], flags[1], flags[0])):
+        assert module.OWN_RESUMABLE <= own - other, module.__name__
 
 
 def test_shared_flags_have_the_same_defaults_and_help():
