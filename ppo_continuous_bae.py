@@ -313,6 +313,7 @@ def main(argv=None):
         steps = args.num_iterations * args.batch_size
         print(f"--total-timesteps {args.total_timesteps} is not a whole number of rollouts: {steps} steps will run")
 
+    stop = catch_stop_signals()  # from here on, start-up included, a stop ends the run at a checkpoint
     envs = make_vector_env(args.env_id, args.num_envs, args.gamma)
     obs_dim = int(np.prod(envs.single_observation_space.shape))
     act_dim = int(np.prod(envs.single_action_space.shape))
@@ -339,7 +340,7 @@ def main(argv=None):
     first_iteration, global_step = 1, 0
     if checkpoint is not None:
         first_iteration, global_step = restore_state(checkpoint, stateful, generators, run_path, args)
-    run = RunOutputs(args, run_path, checkpoint)
+    run = RunOutputs(args, run_path, checkpoint, stop)
     start_time, start_step = time.time(), global_step
     next_obs, _ = envs.reset(seed=args.seed + first_iteration - 1)
     next_done_host = np.zeros(N, dtype=np.float32)
@@ -1019,11 +1020,27 @@ def check_finite(minibatch_stats, agent, iteration, last_checkpoint):
     raise SystemExit(f"{PROG}: error: non-finite {what}; stopped, last good checkpoint: {last_checkpoint}")
 
 
-class RunOutputs:
-    """What a run writes (logs, W&B, videos, checkpoints, model) and its stop signals (SIGINT, SIGTERM)."""
+def catch_stop_signals():
+    """SIGINT and SIGTERM from before the environments are built: the run ends its update, writes a checkpoint
+    and exits 128 + the signal; a second one exits now. Returns (the signals caught, the handlers replaced)."""
+    caught = []
 
-    def __init__(self, args, path, checkpoint):
-        self.args, self.path, self.last_checkpoint, self.stop_signal, self.tracking = args, path, None, [], None
+    def request_stop(signum, frame):
+        if caught:  # a second signal: exit now
+            raise SystemExit(128 + signum)
+        caught.append(signum)
+        message = f"{signal.Signals(signum).name}: finishing this update, then checkpoint and exit"
+        print(f"{message} (send it again to exit now)", file=sys.stderr, flush=True)
+
+    return caught, {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+
+class RunOutputs:
+    """What a run writes (logs, W&B, videos, checkpoints, model) and when a stop signal ends it."""
+
+    def __init__(self, args, path, checkpoint, stop):
+        self.args, self.path, self.last_checkpoint, self.tracking = args, path, None, None
+        self.stop_signal, self.handlers = stop
         if args.track:  # before the writer: wandb mirrors what it writes
             import wandb
 
@@ -1040,14 +1057,6 @@ class RunOutputs:
         self.writer.add_text(
             "platform", ", ".join(f"{k} {getattr(args, k)}" for k in where if hasattr(args, k)), start or 0
         )
-        self.handlers = {sig: signal.signal(sig, self.request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
-
-    def request_stop(self, signum, frame):
-        if self.stop_signal:  # a second signal: exit now
-            raise SystemExit(128 + signum)
-        self.stop_signal.append(signum)
-        message = f"{signal.Signals(signum).name}: finishing this update, then checkpoint and exit"
-        print(f"{message} (send it again to exit now)", file=sys.stderr, flush=True)
 
     def end_update(self, iteration, global_step, scalars, recent_returns, video, state):
         """An update's scalars and progress; a video and a checkpoint when due. True if a stop signal ends the run."""

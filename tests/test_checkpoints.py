@@ -91,6 +91,31 @@ def test_sigterm_checkpoints_and_exits_then_resume_finishes(tmp_path):
     assert checkpoint["global_step"] == 64 * stopped_at and checkpoint["iteration"] == stopped_at
 
 
+@pytest.mark.parametrize(
+    "script, factory, flags",
+    [
+        ("ppo_continuous_bae", "make_vector_env", [*ENV, *TINY, "--no-compile"]),
+        ("ppo_procgen_bae", "make_train_envs", ["--env-id", "starpilot", "--num-envs", "2", "--num-steps", "16"]),
+    ],
+)
+def test_a_sigterm_while_the_environments_are_built_ends_the_run_at_the_first_checkpoint(
+    script, factory, flags, tmp_path
+):
+    # Slurm's warning can come before a slow start-up is over (seen in CI): the run must not die uncheckpointed.
+    code = (
+        "import os, signal, sys\n"
+        f"import {script} as script\n"
+        f"build = script.{factory}\n"
+        f"script.{factory} = lambda *a, **k: os.kill(os.getpid(), signal.SIGTERM) or build(*a, **k)\n"
+        "script.main(sys.argv[1:])\n"
+    )
+    run = [*flags, "--total-timesteps", "100000", "--run-dir", str(tmp_path), "--run-name", "run"]
+    done = subprocess.run([sys.executable, "-c", code, *run], capture_output=True, text=True, cwd=ROOT, timeout=300)
+    assert done.returncode == 128 + signal.SIGTERM, done.stderr
+    assert "SIGTERM: finishing this update" in done.stderr and "stopped after update 1;" in done.stdout
+    assert [os.path.basename(p) for p in checkpoints(tmp_path)] == ["update_000001.pt"]
+
+
 def assert_same(a, b, where="state"):
     """a == b, recursively through dicts, lists and tuples of tensors, arrays and plain values."""
     if isinstance(a, dict):
