@@ -18,7 +18,8 @@ machine's own matmul in that precision (2048x2048, smaller where one product
 takes over a second): a minute's answer to whether --bf16 pays here (it is
 emulated, and slower, on a CPU without native bfloat16) and how far the CNN is
 from the CPU's limit. With --baseline CHECKOUT another checkout's CNN is timed
-too, each in its own process, rounds interleaved, and the speed-up printed.
+too, each in its own process, rounds interleaved, and the speed-up printed;
+each round counts the fastest of --passes passes.
 Every mode first prints the CPU and whether it has native bf16.
 """
 
@@ -79,9 +80,10 @@ def time_optimizer_steps(rounds, steps=200):
     return {name: statistics.median(t[1:]) for name, t in times.items()}
 
 
-def cnn_child(code, precisions, images):
-    """In a fresh process: images/s of one forward and backward of checkout `code`'s IMPALA CNN (policy and value
-    heads), per precision, after the memory setup its training does on a CPU; printed as JSON."""
+def cnn_child(code, precisions, images, passes):
+    """In a fresh process: images/s of checkout `code`'s IMPALA CNN forward and backward (policy and value heads),
+    per precision, after the memory setup its training does on a CPU: the fastest of `passes` passes after one
+    warm-up pass (the least disturbed by other work on the machine); printed as JSON."""
     import time
 
     import torch
@@ -96,7 +98,7 @@ def cnn_child(code, precisions, images):
     agent = ppo_procgen_bae.Agent(15).to(memory_format=torch.channels_last)
     batch = torch.randint(0, 256, (images, 64, 64, 3), dtype=torch.uint8)
     rates = {precision: [] for precision in precisions}
-    for _ in range(2):  # the first pass warms up
+    for _ in range(1 + passes):  # the first pass warms up
         for precision in precisions:
             start = time.perf_counter()
             with torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16"):
@@ -104,7 +106,7 @@ def cnn_child(code, precisions, images):
                 loss = logits.float().logsumexp(-1).mean() + value.float().square().mean()
             loss.backward()
             rates[precision].append(images / (time.perf_counter() - start))
-    print("RESULT " + json.dumps({precision: r[1:] for precision, r in rates.items()}))
+    print("RESULT " + json.dumps({precision: [max(r[1:])] for precision, r in rates.items()}))
 
 
 def cnn_forward_flop():
@@ -157,7 +159,7 @@ def cnn_pass(args):
     rates = {(name, p): [] for name in codes for p in args.precisions}
     for _ in range(args.rounds):
         for name, code in codes.items():
-            flags = [code, ",".join(args.precisions), str(args.images)]
+            flags = [code, ",".join(args.precisions), str(args.images), str(args.passes)]
             out = subprocess.run(
                 [sys.executable, __file__, "--cnn-child", *flags], check=True, capture_output=True, text=True
             ).stdout
@@ -165,7 +167,10 @@ def cnn_pass(args):
                 rates[name, precision] += r
     gflop = 3 * cnn_forward_flop() / 1e9  # forward and backward: about 3x the forward (two products per layer)
     limits = {p: matmul_gflops(p) for p in args.precisions}
-    print(f"IMPALA CNN: {gflop / 3 * 1e3:.1f} MFLOP forward per image; one thread, {args.images} images per pass")
+    print(
+        f"IMPALA CNN: {gflop / 3 * 1e3:.1f} MFLOP forward per image; one thread, {args.images} images per pass; "
+        f"per round the fastest of {args.passes} passes, the median of the rounds"
+    )
     for precision in args.precisions:
         limit, size = limits[precision]
         print(f"{precision}: {size}x{size} matmul {limit:.1f} GFLOP/s")
@@ -203,8 +208,8 @@ def main():
     if sys.argv[1:2] == ["--child"]:
         return child(sys.argv[2:])
     if sys.argv[1:2] == ["--cnn-child"]:
-        code, precisions, images = sys.argv[2:5]
-        return cnn_child(code, precisions.split(","), int(images))
+        code, precisions, images, passes = sys.argv[2:6]
+        return cnn_child(code, precisions.split(","), int(images), int(passes))
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--updates", type=int, default=1, help="updates (of 64 x 256 steps) per run")
     p.add_argument(
@@ -235,10 +240,11 @@ def main():
     p.add_argument(
         "--images", type=int, default=512, help="--cnn-pass: images per forward and backward (the update's chunk)"
     )
+    p.add_argument("--passes", type=int, default=3, help="--cnn-pass: timed passes per round (the fastest counts)")
     p.add_argument("--baseline", metavar="CHECKOUT", help="--cnn-pass: also time this checkout's CNN, interleaved")
     args, extra = p.parse_known_args()
-    if args.rounds <= 0 or args.updates <= 0 or args.images <= 0:
-        p.error("--rounds, --updates and --images must be positive")
+    if min(args.rounds, args.updates, args.images, args.passes) <= 0:
+        p.error("--rounds, --updates, --images and --passes must be positive")
     print(cpu_line(), flush=True)
     if args.baseline and not os.path.isfile(os.path.join(args.baseline, "ppo_procgen_bae.py")):
         p.error(f"--baseline {args.baseline}: no ppo_procgen_bae.py there")
