@@ -254,8 +254,10 @@ def test_update_chunks_accumulate_the_whole_minibatch_gradient_and_statistics(tm
         return clip(parameters, *args, **kwargs)
 
     monkeypatch.setattr(torch.nn.utils, "clip_grad_norm_", recording_clip)
-    # gae: nothing random in the update, so the two runs' first minibatch steps see the same data.
+    # gae: nothing random in the update, so the two runs' first minibatch steps see the same data. float32: where
+    # the CPU has native bf16 the default is bf16, whose rounding differs more between chunk sizes than 1e-4.
     flags = [*TINY, "--total-timesteps", "256", "--method", "gae", "--seed", "5", "--run-dir", str(tmp_path)]
+    flags.append("--no-bf16")
     ppo_procgen_bae.main([*flags, "--run-name", "whole"])
     whole_gradient = gradients[0]
     gradients.clear()

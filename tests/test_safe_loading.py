@@ -79,7 +79,9 @@ def test_every_committed_model_loads_safely():
     assert len(models) >= 2  # the paper-budget runs commit theirs
     for path in models:
         saved = ppo_continuous_bae.load_checkpoint(path)
-        assert {"args", "agent", "obs_rms"} <= set(saved) and saved["args"]["save_model"], path
+        procgen = "distribution_mode" in saved["args"]  # a Procgen model has no observation statistics
+        assert {"args", "agent"} | (set() if procgen else {"obs_rms"}) <= set(saved), path
+        assert saved["args"]["save_model"], path
 
 
 def bad_files(tmp_path):
