@@ -488,6 +488,32 @@ def test_committed_results_regenerate_from_the_committed_logs(tmp_path, runs, ta
 
 
 @pytest.mark.slow
+def test_the_procgen_pairs_report_regenerates_from_the_finished_pairs(tmp_path):
+    """docs/results/procgen_pairs/report: what plot.py, paper_claims.py and published_ppo.py make of the seeds
+    whose GAE and BAE runs have both finished (RESULTS.md's commands); an unfinished run is not in it."""
+    pairs = os.path.join(ROOT, "docs", "results", "procgen_pairs")
+    finished = {name for name in os.listdir(pairs) if os.path.exists(os.path.join(pairs, name, "model.pt"))}
+    seeds = sorted({name.rsplit("__", 1)[1] for name in finished}, key=int)
+    pairs_done = [seed for seed in seeds if {f"starpilot__gae__{seed}", f"starpilot__bae__{seed}"} <= finished]
+    names = [f"starpilot__{method}__{seed}" for seed in pairs_done for method in ("gae", "bae")]
+    runs, out = tmp_path / "runs", tmp_path / "out"
+    runs.mkdir()
+    for name in names:
+        (runs / name).symlink_to(os.path.join(pairs, name))
+    commands = [
+        ["plot.py", str(runs), "--out", str(out)],
+        ["paper_claims.py", str(out)],
+        ["published_ppo.py", *[str(runs / name) for name in names], "--csv", str(out / "published_ppo.csv")],
+    ]
+    for script, *args in commands:
+        result = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", script), *args], capture_output=True)
+        assert result.returncode == 0, result.stderr
+    for name in ("results.csv", "comparison.csv", "seeds.csv", "claims.csv", "published_ppo.csv"):
+        with open(os.path.join(pairs, "report", name)) as committed, open(out / name) as regenerated:
+            assert same_table(list(csv.DictReader(regenerated)), list(csv.DictReader(committed))), name
+
+
+@pytest.mark.slow
 def test_committed_study_tables_regenerate_from_the_committed_logs(tmp_path):
     """docs/results/bae_study/tables: what scripts/bae_study_report.sh makes of the study's committed runs and
     the committed GAE and BAE seeds 1-10 (RESULTS.md's command)."""
