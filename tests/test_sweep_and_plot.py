@@ -823,6 +823,35 @@ def test_results_md_quotes_the_committed_per_task_table():
         assert "\n".join(lines[start:end]) in f.read()
 
 
+def test_results_md_quotes_the_procgen_pairs_seeds_table():
+    """docs/RESULTS.md's Procgen per-seed rows, running times and BAE - GAE table per pair are report/seeds.csv's
+    values, to the digits printed."""
+    with open(os.path.join(ROOT, "docs", "results", "procgen_pairs", "report", "seeds.csv")) as f:
+        seeds = {(row["method"], int(row["seed"])): row for row in csv.DictReader(f)}
+    pairs = sorted({seed for _, seed in seeds})
+    with open(os.path.join(ROOT, "docs", "RESULTS.md")) as f:
+        section = f.read().split("### The finished pairs")[1].split("\n# ")[0]
+    rows = {
+        line.split(" | ")[0]: line.strip("| ").split(" | ")[1:] for line in section.splitlines() if line[:2] == "| "
+    }
+    columns = {  # seeds.csv's column: RESULTS.md's row, the decimals printed
+        "final": ("| train return, last 10% of the episodes", 2),
+        "test_final": ("| test return (full distribution), last 10% of the episodes", 2),
+        "whole_run_mean": ("| train return, mean of all episodes (sample efficiency)", 2),
+        "test_whole_run_mean": ("| test return (full distribution), mean of all its episodes", 2),
+        "value_loss_mean": ("| value loss, mean over the updates", 4),
+        "policy_loss_mean": ("| policy loss, mean over the updates", 4),
+    }
+    for column, (row, decimals) in columns.items():
+        values = [float(seeds[method, seed][column]) for seed in pairs for method in ("gae", "bae")]
+        assert rows[row] == [f"{value:.{decimals}f}" for value in values], row
+    hours = [999_424 / float(seeds[method, seed]["sps"]) / 3600 for seed in pairs for method in ("gae", "bae")]
+    assert rows["| running time (999,424 steps over the SPS in `report/seeds.csv`)"] == [f"{h:.2f} h" for h in hours]
+    for seed in pairs:
+        gaps = [float(seeds["bae", seed][column]) - float(seeds["gae", seed][column]) for column in columns]
+        assert rows[f"| {seed}"] == [f"{gap:+.{d}f}" for gap, (_, d) in zip(gaps, columns.values())], f"pair {seed}"
+
+
 @pytest.mark.parametrize(
     "args,message",
     [
