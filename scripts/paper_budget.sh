@@ -21,6 +21,7 @@
 #  13  Procgen starpilot, gae and bae, seed pairs 1-5 to 999,424 steps (61 updates) on --code, each run in the
 #      machine's fastest precision (the script's default), a checkpoint after every update; the two lanes
 #      take the two runs of a seed side by side
+#  14  as block 13 for seed pairs 6-10, then Procgen miner, gae and bae, seed 1 (a learning check)
 # bae-authors is --method bae --bae-value-target original --aug-low 0.6 --aug-high 1.2. The variants of
 # blocks 9-10 span how far BAE moves the advantages from GAE's (charts/bae_advantage_distance):
 # bae-m4 --bae-num-augs 4; bae-wide --aug-low 0.2 --aug-high 1.8 (scaling with mean 1); bae-noise
@@ -46,7 +47,7 @@ while [ $# -gt 0 ]; do
 done
 [ $# -ge 1 ] || { usage >&2; exit 2; }
 run_dir=$1; shift
-all_blocks=(1 2 3 4 5 6 7 8 9 10 11 12 13)
+all_blocks=(1 2 3 4 5 6 7 8 9 10 11 12 13 14)
 blocks=("$@"); [ ${#blocks[@]} -gt 0 ] || blocks=("${all_blocks[@]}")
 for block in "${blocks[@]}"; do  # all checked before any runs
   known=0; for b in "${all_blocks[@]}"; do [ "$block" = "$b" ] && known=1; done
@@ -81,6 +82,11 @@ keep_round() {  # block 11: wait until each of its runs has reached $1 steps, th
   done
 }
 
+pairs() {  # blocks 13-14: GAE and BAE of env $1, seeds $2, to 999,424 steps on --code, side by side
+  "$sweep" paper-procgen --envs "$1" --methods gae,bae --seeds "$2" --code "$code" \
+    --total-timesteps 1000000 "${common[@]}" -- --save-model --checkpoint-every 1
+}
+
 lane() {  # every block in order, one run at a time
   for block in "${blocks[@]}"; do
     case "$block" in
@@ -106,8 +112,9 @@ lane() {  # every block in order, one run at a time
           done ;;
       12) "$sweep" "${cartpole[@]}" --methods bae --seeds 1 --label diag "${frozen[@]}" -- --save-model
           "$sweep" "${cheetah[@]}" --methods bae --seeds 1 --label diag "${frozen[@]}" -- --save-model ;;
-      13) "$sweep" paper-procgen --envs starpilot --methods gae,bae --seeds 1-5 --code "$code" \
-            --total-timesteps 1000000 "${common[@]}" -- --save-model --checkpoint-every 1 ;;
+      13) pairs starpilot 1-5 ;;
+      14) pairs starpilot 6-10
+          pairs miner 1 ;;
     esac
   done
 }
