@@ -22,6 +22,15 @@ Each row also gives the exact two-sided permutation p of the difference of the s
 pooled seeds into groups of X's and Y's sizes; no bootstrap, no draw), a check beside the verdict that is not
 corrected for the number of claims.
 
+--paired reads the runs as pairs: X's and Y's runs of one seed (same code, machine and precision, run side by
+side) are one pair, and only seeds that both have are used. Each row then adds the per-pair differences X - Y,
+their mean with a bootstrap over pairs and the paired t interval (95%, as % of |IQM(Y)|), the exact sign-flip
+permutation p (all 2^n sign patterns of the n differences; it cannot go below 2 / 2^n: 0.0625 at 5 pairs, 0.002
+at 10) and the smallest difference the paired t test finds at 80% power (two-sided 5%; the noncentral t). The
+verdict then uses the widest of the three difference intervals (unpaired percentile, paired bootstrap, paired
+t): a gain is ruled out only if every one rules it out, and shown only if every one shows it. --without S,T
+(repeatable; with --paired) adds the verdict over the pairs without seeds S and T, for a sensitivity check.
+
 A verdict must hold across --draws bootstraps of other seeds (the intervals reported are seed 0's): one whose
 interval end lies so near a decision boundary (0.5, 0 or the margin) that the verdict changes from one draw to
 another is "edge", with the verdicts it took and in how many draws, so that no verdict depends on the draw.
@@ -43,6 +52,7 @@ import os
 import sys
 
 import numpy as np
+from scipy import optimize, stats
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from plot import bootstrap, iqm, method_label, probability_of_improvement, write_csv  # noqa: E402
@@ -104,9 +114,37 @@ def permutation_p(x, y):
     return float(np.mean(np.abs(differences) >= observed * (1 - 1e-12)))
 
 
+def sign_flip_p(differences):
+    """The exact two-sided sign-flip permutation p of mean(differences) [n]: the share of the 2^n sign patterns
+    whose mean is at least as large in size as the observed one."""
+    d = np.asarray(differences, dtype=float)
+    signs = np.array(list(itertools.product((1.0, -1.0), repeat=len(d))))
+    return float(np.mean(np.abs(signs @ d) >= abs(d.sum()) * (1 - 1e-12)))
+
+
+def paired_t_interval(differences, size=0.95):
+    """(low, high) of the paired t interval of mean(differences) [n]."""
+    d = np.asarray(differences, dtype=float)
+    half = stats.t.ppf(0.5 + size / 2, len(d) - 1) * d.std(ddof=1) / np.sqrt(len(d))
+    return float(d.mean() - half), float(d.mean() + half)
+
+
+def detectable_difference(differences, power=0.8, alpha=0.05):
+    """The smallest true mean difference that the two-sided paired t test at level alpha finds with the given
+    power, for the pairs' spread (std of differences [n]): where the noncentral t's power reaches it."""
+    n = len(differences)
+    se, critical = np.std(differences, ddof=1) / np.sqrt(n), stats.t.ppf(1 - alpha / 2, n - 1)
+
+    def shortfall(noncentrality):  # the lower tail, nil where it matters, comes out nan for large noncentrality
+        lower = np.nan_to_num(stats.nct.cdf(-critical, n - 1, noncentrality))
+        return stats.nct.sf(critical, n - 1, noncentrality) + lower - power
+
+    return float(optimize.brentq(shortfall, 0.0, 40.0) * se)
+
+
 def read_seeds(path):
-    """{(env, method): {column: [value of each seed that has one]}} of a seeds.csv (test returns: the seeds that
-    logged test episodes)."""
+    """{(env, method): {column: {seed: value}}} of a seeds.csv, for the seeds that have a value (test returns:
+    those that logged test episodes)."""
     table = {}
     with open(path) as f:
         for row in csv.DictReader(f):
@@ -114,7 +152,7 @@ def read_seeds(path):
             for column in [*RETURNS.values(), *TEST_RETURNS.values(), *LOSSES.values()]:
                 value = float(row.get(column) or "nan")
                 if not np.isnan(value):
-                    columns.setdefault(column, []).append(value)
+                    columns.setdefault(column, {})[int(row["seed"])] = value
     return table
 
 
@@ -123,42 +161,101 @@ def variant_claims(variants, tasks):
     return [(f"{m} beats {y.upper()}", "beats", m, y, tasks, RETURNS) for m in variants for y in ("gae", "bae")]
 
 
-def claim_rows(seeds, margin, min_seeds, reps, claims=CLAIMS, draws=20):
+def judge(relation, x_runs, y_runs, margin, reps, draws, paired):
+    """The verdict on "X <relation> Y" from {seed: score} of each, the readings behind it (those of bootstrap
+    seed 0) and the verdicts it took across the draws."""
+    xs, ys = (np.array(list(runs.values()))[:, None] for runs in (x_runs, y_runs))
+    scale = 100 / abs(iqm(ys))
+    row = {}
+    if paired:
+        pairs = sorted(set(x_runs) & set(y_runs))
+        differences = np.array([x_runs[s] - y_runs[s] for s in pairs]) * scale
+        t_low, t_high = paired_t_interval(differences)
+        row.update(
+            pairs=len(pairs),
+            pair_differences=" ".join(f"{s}:{(x_runs[s] - y_runs[s]):+.4g}" for s in pairs),
+            paired_t_ci_low=t_low,
+            paired_t_ci_high=t_high,
+            sign_flip_p=sign_flip_p(differences),
+            detectable_pct=detectable_difference(differences),
+        )
+    taken = {}  # verdict: the draws (bootstrap seeds) that gave it
+    for seed in range(draws):
+        p = bootstrap(probability_of_improvement, [xs, ys], reps, seed=seed)
+        d = bootstrap(lambda a, b: (iqm(a) - iqm(b)) * scale, [xs, ys], reps, seed=seed)
+        low, high = d[1], d[2]
+        if paired:  # the widest of the intervals: each must rule a gain out, or show it
+            b = bootstrap(lambda a: a.mean(axis=(-2, -1)), [differences[:, None]], reps, seed=seed)
+            low, high = min(low, b[1], row["paired_t_ci_low"]), max(high, b[2], row["paired_t_ci_high"])
+        taken.setdefault(verdict(relation, p[1], p[2], low, high, margin), []).append(seed)
+        if seed == 0:  # the intervals reported
+            row.update(zip(["p", "p_ci_low", "p_ci_high"], p))
+            row.update(zip(["difference_pct", "difference_pct_ci_low", "difference_pct_ci_high"], d))
+            if paired:
+                row.update(zip(["paired_mean_pct", "paired_bootstrap_ci_low", "paired_bootstrap_ci_high"], b))
+    ranked = sorted(taken, key=lambda v: -len(taken[v]))
+    across = ", ".join(f"{v} {len(taken[v])}/{draws}" for v in ranked)
+    return (ranked[0] if len(taken) == 1 else "edge"), row, across
+
+
+def claim_rows(seeds, margin, min_seeds, reps, claims=CLAIMS, draws=20, paired=False, without=()):
+    """One row per claim, task and score; seeds is read_seeds'. With paired, the runs are read as pairs of one
+    seed; each entry of without (a set of seeds) adds the verdict over the pairs without those seeds."""
     rows, present = [], {env for env, _ in seeds}
     for claim, relation, x, y, tasks, scores in claims:
         for task in (task for task in tasks if task in present):
             for score, column in scores.items():
                 row = {"claim": claim, "x": x, "relation": relation, "y": y, "task": task, "score": score}
-                xs, ys = (np.array(seeds.get((task, m), {}).get(column, []))[:, None] for m in (x, y))
-                row.update(x_seeds=len(xs), y_seeds=len(ys))
-                fewest = min(len(xs), len(ys))
+                x_runs, y_runs = (seeds.get((task, m), {}).get(column, {}) for m in (x, y))
+                if paired:  # only the seeds both have
+                    x_runs, y_runs = (
+                        {s: v for s, v in r.items() if s in x_runs and s in y_runs} for r in (x_runs, y_runs)
+                    )
+                row.update(x_seeds=len(x_runs), y_seeds=len(y_runs))
+                fewest = min(len(x_runs), len(y_runs))
                 if fewest < min_seeds:
                     rows.append({**row, "verdict": "too few seeds" if fewest else "not run"})
                     continue
-                scale = 100 / abs(iqm(ys))
-                taken = {}  # verdict: the draws (bootstrap seeds) that gave it
-                for seed in range(draws):
-                    p = bootstrap(probability_of_improvement, [xs, ys], reps, seed=seed)
-                    d = bootstrap(lambda a, b: (iqm(a) - iqm(b)) * scale, [xs, ys], reps, seed=seed)
-                    taken.setdefault(verdict(relation, p[1], p[2], d[1], d[2], margin), []).append(seed)
-                    if seed == 0:  # the intervals reported
-                        row.update(zip(["p", "p_ci_low", "p_ci_high"], p))
-                        row.update(zip(["difference_pct", "difference_pct_ci_low", "difference_pct_ci_high"], d))
-                row["permutation_p"] = permutation_p(xs[:, 0], ys[:, 0])
-                ranked = sorted(taken, key=lambda v: -len(taken[v]))
-                row["verdicts_across_draws"] = ", ".join(f"{v} {len(taken[v])}/{draws}" for v in ranked)
-                rows.append({**row, "verdict": ranked[0] if len(taken) == 1 else "edge"})
+                row["verdict"], readings, across = judge(relation, x_runs, y_runs, margin, reps, draws, paired)
+                row.update(readings)
+                row["permutation_p"] = permutation_p(list(x_runs.values()), list(y_runs.values()))
+                row["verdicts_across_draws"] = across
+                for dropped in without:
+                    kept = [{s: v for s, v in r.items() if s not in dropped} for r in (x_runs, y_runs)]
+                    key = "verdict_without_" + "_".join(map(str, sorted(dropped)))
+                    if min(map(len, kept)) < min_seeds:
+                        row[key] = "too few seeds"
+                    else:
+                        row[key] = judge(relation, *kept, margin, reps, draws, paired)[0]
+                rows.append(row)
     return rows
 
 
-def write_claims(rows, out, margin, min_seeds):
+PAIRED_COLUMNS = ["pairs", "pair_differences", "paired_mean_pct", "paired_bootstrap_ci_low", "paired_bootstrap_ci_high"]
+PAIRED_COLUMNS += ["paired_t_ci_low", "paired_t_ci_high", "sign_flip_p", "detectable_pct"]
+
+
+def interval_text(estimate, low, high):
+    return f"{estimate:+.1f}% [{low:+.1f}%, {high:+.1f}%]"
+
+
+def write_claims(rows, out, margin, min_seeds, paired=False, without=()):
+    without_keys = ["verdict_without_" + "_".join(map(str, sorted(d))) for d in without]
     write_csv(
         os.path.join(out, "claims.csv"),
         rows,
         ["claim", "x", "relation", "y", "task", "score", "x_seeds", "y_seeds"]
         + [f"{key}{end}" for key in ("p", "difference_pct") for end in ("", "_ci_low", "_ci_high")]
-        + ["permutation_p", "verdict", "verdicts_across_draws"],
+        + ["permutation_p"]
+        + (PAIRED_COLUMNS if paired else [])
+        + ["verdict", "verdicts_across_draws"]
+        + without_keys,
     )
+    header = "| claim | X | relation | Y | task | score | seeds X / Y | P(X > Y) [95% CI] | IQM(X) - IQM(Y) [95% CI] "
+    header += "| permutation p |"
+    if paired:
+        header += " mean X - Y, bootstrap over pairs [95% CI] | paired t [95% CI] | sign-flip p | detectable (80%) |"
+    header += " verdict |" + "".join(f" without seeds {', '.join(map(str, sorted(d)))} |" for d in without)
     lines = [
         f"The paper's claims, checked (scripts/paper_claims.py, margin {margin:g}%, a verdict from {min_seeds} seeds "
         "each): P(X > Y) and IQM(X) - IQM(Y) as a % of |IQM(Y)|, each with its 95% stratified-bootstrap CI; for a "
@@ -166,26 +263,51 @@ def write_claims(rows, out, margin, min_seeds):
         "corrected for the number of claims). A verdict that changes with the bootstrap's seed is 'edge', with the "
         "verdicts it took across the draws.",
         "",
-        "| claim | X | relation | Y | task | score | seeds X / Y | P(X > Y) [95% CI] | IQM(X) - IQM(Y) [95% CI] "
-        "| permutation p | verdict |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        header,
+        "|---" * header.count(" |") + "|",
     ]
+    if paired:
+        lines[0] += (
+            " Read as pairs (--paired; seeds of X and Y paired by number): the mean of the pairs' differences X - Y "
+            "as a % of |IQM(Y)| with a bootstrap over pairs and the paired t interval, the exact sign-flip p (at n "
+            "pairs never below 2 / 2^n), the smallest difference the paired t test finds at 80% power; the verdict "
+            "uses the widest of the three intervals."
+        )
     for r in rows:
-        p = difference = permutation = ""
+        cells = ["", "", ""]
         if "p" in r:
-            permutation = f"{r['permutation_p']:.3g}"
-            p = f"{r['p']:.2f} [{r['p_ci_low']:.2f}, {r['p_ci_high']:.2f}]"
-            difference = (
-                f"{r['difference_pct']:+.1f}% [{r['difference_pct_ci_low']:+.1f}%, {r['difference_pct_ci_high']:+.1f}%]"
-            )
+            cells = [
+                f"{r['p']:.2f} [{r['p_ci_low']:.2f}, {r['p_ci_high']:.2f}]",
+                interval_text(r["difference_pct"], r["difference_pct_ci_low"], r["difference_pct_ci_high"]),
+                f"{r['permutation_p']:.3g}",
+            ]
+        if paired:
+            cells += ["", "", "", ""]
+            if "p" in r:
+                mean = r["paired_mean_pct"]
+                cells[-4:] = [
+                    interval_text(mean, r["paired_bootstrap_ci_low"], r["paired_bootstrap_ci_high"]),
+                    interval_text(mean, r["paired_t_ci_low"], r["paired_t_ci_high"]),
+                    f"{r['sign_flip_p']:.3g}",
+                    f"{r['detectable_pct']:.1f}%",
+                ]
+        cells.append(r["verdict"] + (f" ({r['verdicts_across_draws']})" if r["verdict"] == "edge" else ""))
+        cells += [r.get(key, "") for key in without_keys]
         lines.append(
             f"| {r['claim']} | {method_label(r['x'])} | {r['relation']} | {method_label(r['y'])} | {r['task']} | "
-            f"{r['score']} | {r['x_seeds']} / {r['y_seeds']} | {p} | {difference} | {permutation} | {r['verdict']}"
-            + (f" ({r['verdicts_across_draws']})" if r["verdict"] == "edge" else "")
-            + " |"
+            f"{r['score']} | {r['x_seeds']} / {r['y_seeds']} | " + " | ".join(cells) + " |"
         )
     with open(os.path.join(out, "claims.md"), "w") as f:
         f.write("\n".join(lines) + "\n")
+
+
+def seed_set(text):
+    """--without's value: comma-separated seed numbers."""
+    try:
+        seeds = frozenset(int(s) for s in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected seed numbers separated by commas, got {text!r}") from None
+    return seeds
 
 
 def main():
@@ -206,7 +328,18 @@ def main():
         metavar="M",
         help="methods of seeds.csv (BAE variants, e.g. bae-m4) also checked against GAE and BAE on every task",
     )
+    p.add_argument("--paired", action="store_true", help="read X's and Y's runs of one seed as a pair (see above)")
+    p.add_argument(
+        "--without",
+        type=seed_set,
+        action="append",
+        default=[],
+        metavar="S[,S...]",
+        help="with --paired: also the verdict without these seeds' pairs (repeatable)",
+    )
     args = p.parse_args()
+    if args.without and not args.paired:
+        p.exit(2, "paper_claims.py: error: --without needs --paired\n")
     path = os.path.join(args.results_dir, "seeds.csv")
     if not os.path.isfile(path):
         p.exit(2, f"paper_claims.py: error: no {path}: run scripts/plot.py on the runs first\n")
@@ -224,8 +357,8 @@ def main():
         p.exit(2, f"paper_claims.py: error: --variants: no runs of {unknown[0]!r} in seeds.csv (it has {known})\n")
     tasks = sorted({env for env, _ in seeds})
     claims = CLAIMS + variant_claims(args.variants, tasks)
-    rows = claim_rows(seeds, args.margin, args.min_seeds, args.reps, claims, args.draws)
-    write_claims(rows, args.results_dir, args.margin, args.min_seeds)
+    rows = claim_rows(seeds, args.margin, args.min_seeds, args.reps, claims, args.draws, args.paired, args.without)
+    write_claims(rows, args.results_dir, args.margin, args.min_seeds, args.paired, args.without)
     counts = {v: sum(r["verdict"] == v for r in rows) for v in VERDICTS}
     print(f"wrote claims.md and claims.csv to {args.results_dir}: " + ", ".join(f"{n} {v}" for v, n in counts.items()))
 

@@ -225,10 +225,77 @@ def test_a_verdict_that_changes_with_the_bootstraps_seed_is_edge(monkeypatch):
         )
 
     monkeypatch.setattr(paper_claims, "bootstrap", bootstrap)
-    seeds = {("env", "x"): {"final": list(np.arange(5.0))}, ("env", "y"): {"final": list(np.arange(5.0))}}
+    seeds = {("env", m): {"final": dict(enumerate(np.arange(5.0), start=1))} for m in ("x", "y")}
     claims = [("X beats Y", "beats", "x", "y", ["env"], {"final return": "final"})]
     [row] = paper_claims.claim_rows(seeds, 10.0, 4, 100, claims, draws=8)
     assert row["verdict"] == "edge" and row["verdicts_across_draws"] == "undecided 6/8, not reproduced 2/8"
     assert row["difference_pct_ci_high"] == 9.5
     [stable] = paper_claims.claim_rows(seeds, 10.0, 4, 100, claims, draws=1)
     assert stable["verdict"] == "not reproduced" and stable["verdicts_across_draws"] == "not reproduced 1/1"
+
+
+def test_paired_readings_on_pairs_whose_paired_and_unpaired_answers_differ(tmp_path):
+    """GAE's five seeds spread wide and BAE is each seed's GAE plus 2 to 4: unpaired, the gain is lost in the
+    spread; paired, every pair shows it. The sign-flip p is then the smallest five pairs allow, 2 / 2^5, where the
+    unpaired permutation p is large; the paired t interval is clear of 0 where the unpaired one is not."""
+    gae = [100.0, 200.0, 300.0, 400.0, 500.0]
+    bae = [g + d for g, d in zip(gae, [2.0, 3.0, 4.0, 3.0, 2.0])]
+    write_seeds(tmp_path / "seeds.csv", {("starpilot", "gae"): gae, ("starpilot", "bae"): bae})
+    result = subprocess.run(
+        [sys.executable, CLAIMS, str(tmp_path), "--reps", "500", "--draws", "2", "--paired", "--without", "1,2"],
+        capture_output=True,
+        text=True,
+    )
+    assert result.returncode == 0, result.stderr
+    rows = {
+        r["score"]: r for r in csv.DictReader(open(tmp_path / "claims.csv")) if r["claim"] == "BAE beats GAE on Procgen"
+    }
+    final = rows["final return"]
+    assert float(final["permutation_p"]) > 0.5 and float(final["difference_pct_ci_low"]) < 0
+    assert float(final["sign_flip_p"]) == pytest.approx(2 / 32)
+    scale = 100 / 300.0  # IQM of GAE's five seeds: the mean of the middle three
+    assert float(final["paired_mean_pct"]) == pytest.approx(2.8 * scale)
+    d = [2.0, 3.0, 4.0, 3.0, 2.0]
+    half = 2.7764451051977987 * (sum((x - 2.8) ** 2 for x in d) / 4) ** 0.5 / 5**0.5  # t(0.975, 4) sd / sqrt(5)
+    assert float(final["paired_t_ci_low"]) == pytest.approx((2.8 - half) * scale)
+    assert float(final["paired_t_ci_high"]) == pytest.approx((2.8 + half) * scale)
+    assert 0 < float(final["paired_t_ci_low"]) and 0 < float(final["paired_bootstrap_ci_low"])
+    assert final["pair_differences"] == "1:+2 2:+3 3:+4 4:+3 5:+2" and final["pairs"] == "5"
+    # The smallest difference found at 80% power: (t(0.975, 4) + about 1) standard errors.
+    assert 3.6 < float(final["detectable_pct"]) / (scale * half / 2.7764451051977987) < 3.9
+    # The verdict takes the widest interval: the unpaired one keeps it undecided, and so does dropping pairs 1-2
+    # (three pairs, under --min-seeds).
+    assert final["verdict"] == "undecided" and final["verdict_without_1_2"] == "too few seeds"
+    table = (tmp_path / "claims.md").read_text()
+    assert "| sign-flip p | detectable (80%) | verdict | without seeds 1, 2 |" in table
+
+
+def test_the_widest_interval_decides_a_paired_verdict(tmp_path):
+    """Four pairs whose differences spread both ways: the percentile bootstrap of the IQMs rules out a 10% gain,
+    the paired t interval (t(0.975, 3) = 3.18 standard errors) does not, so --paired says undecided where unpaired says not
+    reproduced."""
+    gae = [100.0, 101.0, 102.0, 103.0]
+    bae = [108.0, 99.0, 109.0, 92.0]
+    write_seeds(tmp_path / "seeds.csv", {("starpilot", "gae"): gae, ("starpilot", "bae"): bae})
+
+    def final_row(*flags):
+        result = subprocess.run(
+            [sys.executable, CLAIMS, str(tmp_path), "--reps", "500", "--draws", "2", *flags], capture_output=True
+        )
+        assert result.returncode == 0, result.stderr
+        [row] = [r for r in csv.DictReader(open(tmp_path / "claims.csv")) if r["score"] == "final return"][:1]
+        return row
+
+    unpaired, paired = final_row(), final_row("--paired")
+    assert float(unpaired["difference_pct_ci_high"]) < 10 < float(paired["paired_t_ci_high"])
+    assert (unpaired["verdict"], paired["verdict"]) == ("not reproduced", "undecided")
+
+
+def test_sign_flip_p_and_without_needs_paired():
+    from paper_claims import sign_flip_p
+
+    assert sign_flip_p([1.0, 1.0, 1.0]) == pytest.approx(2 / 8)
+    assert sign_flip_p([1.0, -1.0]) == 1.0
+    assert sign_flip_p([1.0, 1.0, 1.0, -1.0]) == pytest.approx(10 / 16)  # |sum| >= 2: all but the 6 of sum 0
+    result = subprocess.run([sys.executable, CLAIMS, ROOT, "--without", "1"], capture_output=True, text=True)
+    assert result.returncode == 2 and result.stderr == "paper_claims.py: error: --without needs --paired\n"
