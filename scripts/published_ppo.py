@@ -8,9 +8,12 @@ on that step; then the mean and sample std over its 3 runs. Each run folder here
 its episodes: charts/episodic_return (train) and charts/test_episodic_return (test), the mean of the last 100
 that ended by the end of each update (the steps of losses/value_loss), averaged over the updates within 3 of
 the one nearest the step. Only steps up to a run's last update are compared; near it fewer than 7 updates
-exist (column "updates"). Per method, environment, split and published step: each seed's value, their mean,
-the published mean +- std and range of runs, and whether the mean lies within each. --figure draws the runs'
-trailing means over training, the mean over seeds per method, with the published mean +- std beside them.
+exist (column "updates"). Per method, environment, split and published step: each seed's value, their mean and
+its standard error across seeds, the published mean +- std and range of runs, whether the mean lies within
+each, how many seeds lie below, within and above the published runs' range (seed against run, like with like),
+and the gap of the means in standard errors of that gap (ours' and the published mean's, std / sqrt(3)).
+--figure draws each method's mean trailing return over seeds with a band of +- its standard error, beside the
+published mean +- std and the published runs' own values.
 """
 
 import argparse
@@ -59,7 +62,8 @@ def value_at(update_steps, means, step, half_span=HALF_SPAN):
 
 
 def read_published(path):
-    """{(env, split): [(step, mean, std, lowest run, highest run), ...]} of the published table."""
+    """{(env, split): [(step, mean, std, lowest run, highest run, (each run's value)), ...]} of the published
+    table."""
     table = {}
     with open(path) as f:
         for row in csv.DictReader(line for line in f if not line.startswith("#")):
@@ -70,6 +74,7 @@ def read_published(path):
                 float(row["std_ddof1"]),
                 min(runs),
                 max(runs),
+                tuple(runs),
             )
             table.setdefault((row["env"], row["split"]), []).append(entry)
     return table
@@ -92,12 +97,15 @@ def compare(runs, published):
     rows = []
     for (env, method), seeds in sorted(runs.items()):
         for split in SPLITS:
-            for step, mean, std, lowest, highest in published.get((env, split), []):
+            for step, mean, std, lowest, highest, published_runs in published.get((env, split), []):
                 values = {seed: value_at(*curves[split], step) for seed, curves in seeds.items() if split in curves}
                 values = {seed: v for seed, v in values.items() if v[1]}
                 if len(values) < len(seeds):  # past some seed's end: not a like-for-like mean
                     continue
-                ours = float(np.mean([v for v, _ in values.values()]))
+                per_seed = np.array([v for v, _ in values.values()])
+                ours = float(per_seed.mean())
+                sem = float(per_seed.std(ddof=1) / np.sqrt(len(per_seed))) if len(per_seed) > 1 else np.nan
+                gap_se = np.sqrt(sem**2 + std**2 / len(published_runs))
                 rows.append(
                     {
                         "env": env,
@@ -108,17 +116,23 @@ def compare(runs, published):
                         "updates": min(n for _, n in values.values()),
                         "per_seed": " ".join(f"{v:.2f}" for _, (v, _) in sorted(values.items())),
                         "ours_mean": round(ours, 3),
+                        "ours_sem": round(sem, 3),
                         "published_mean": mean,
                         "published_std": std,
                         "within_std": abs(ours - mean) <= std,
                         "within_runs": lowest <= ours <= highest,
+                        "seeds_below_runs": int(np.sum(per_seed < lowest)),
+                        "seeds_within_runs": int(np.sum((lowest <= per_seed) & (per_seed <= highest))),
+                        "seeds_above_runs": int(np.sum(per_seed > highest)),
+                        "gap_in_se": round((ours - mean) / gap_se, 2),
                     }
                 )
     return rows
 
 
 def figure(runs, published, path):
-    """A panel per environment and split: each method's mean trailing return over seeds, the published mean +- std."""
+    """A panel per environment and split: each method's mean trailing return over seeds with a band of +- its
+    standard error, the published mean +- std and the published runs' own values."""
     found = {(env, split) for (env, _), seeds in runs.items() for curves in seeds.values() for split in curves}
     panels = [(env, split) for env in sorted({env for env, _ in found}) for split in SPLITS if (env, split) in found]
     fig, axes = plot.plt.subplots(1, len(panels), figsize=(5.5 * len(panels), 4), squeeze=False)
@@ -132,13 +146,15 @@ def figure(runs, published, path):
             length = min(len(steps) for steps, _ in curves)  # seeds that ran as far
             with warnings.catch_warnings():  # updates before any seed's first episode stay nan
                 warnings.simplefilter("ignore", RuntimeWarning)
-                steps, mean = curves[0][0][:length], np.nanmean([m[:length] for _, m in curves], axis=0)
-            ax.plot(
-                steps,
-                mean,
-                color=plot.colour(method, methods),
-                label=f"{plot.method_label(method)} ({len(curves)} seed{'s' * (len(curves) > 1)})",
-            )
+                steps, means = curves[0][0][:length], np.array([m[:length] for _, m in curves])
+                mean = np.nanmean(means, axis=0)
+                sem = np.nanstd(means, axis=0, ddof=1) / np.sqrt(np.sum(~np.isnan(means), axis=0))
+            colour = plot.colour(method, methods)
+            seeds = f"{len(curves)} seed{'s' * (len(curves) > 1)}"
+            label = f"{plot.method_label(method)} ({seeds}{', mean +- standard error' * (len(curves) > 1)})"
+            ax.plot(steps, mean, color=colour, label=label)
+            if len(curves) > 1:
+                ax.fill_between(steps, mean - sem, mean + sem, color=colour, alpha=0.2, linewidth=0)
             end = max(end, steps[-1])
         points = [p for p in published.get((env, split), []) if p[0] <= end * 1.05]
         if points:
@@ -146,6 +162,9 @@ def figure(runs, published, path):
             ax.errorbar(
                 step, mean, yerr=std, fmt="o", color="black", capsize=3, label="published PPO (3 runs, mean +- std)"
             )
+            run_steps = [p[0] for p in points for _ in p[5]]
+            run_values = [v for p in points for v in p[5]]
+            ax.plot(run_steps, run_values, "x", color="grey", label="published PPO, each run")
         ax.set(title=f"{env}, {split} levels", xlabel="environment steps", ylabel="mean return, last 100 episodes")
         ax.legend(fontsize="small")
     fig.tight_layout()

@@ -272,8 +272,8 @@ def test_paired_readings_on_pairs_whose_paired_and_unpaired_answers_differ(tmp_p
 
 def test_the_widest_interval_decides_a_paired_verdict(tmp_path):
     """Four pairs whose differences spread both ways: the percentile bootstrap of the IQMs rules out a 10% gain,
-    the paired t interval (t(0.975, 3) = 3.18 standard errors) does not, so --paired says undecided where unpaired says not
-    reproduced."""
+    the paired t interval (t(0.975, 3) = 3.18 standard errors) does not, so --paired says undecided where
+    unpaired says not reproduced."""
     gae = [100.0, 101.0, 102.0, 103.0]
     bae = [108.0, 99.0, 109.0, 92.0]
     write_seeds(tmp_path / "seeds.csv", {("starpilot", "gae"): gae, ("starpilot", "bae"): bae})

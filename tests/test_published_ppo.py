@@ -76,6 +76,13 @@ def test_the_table_compares_the_mean_over_seeds_with_the_published_spread_and_ra
     assert (rows["train", 20000]["within_std"], rows["train", 20000]["within_runs"]) == ("False", "False")
     assert rows["train", 20000]["updates"] == "4"  # the run's last update and the three before it
     assert (rows["test", 20000]["within_std"], rows["test", 20000]["within_runs"]) == ("False", "True")
+    # Seed against run: 3.0 below the runs' 3.9-5.0 at 10,000 steps, 5.0 within; both below 5.5-7.0 at 20,000.
+    counts = [[int(rows["train", step][f"seeds_{where}_runs"]) for where in ("below", "within", "above")]
+              for step in (10000, 20000)]  # fmt: skip
+    assert counts == [[1, 1, 0], [2, 0, 0]]
+    # The gap in standard errors: (4.0 - 4.5) / sqrt(1.0 ** 2 + 0.6 ** 2 / 3), the seeds' 3.0 and 5.0 giving 1.0.
+    assert float(rows["train", 10000]["ours_sem"]) == 1.0
+    assert float(rows["train", 10000]["gap_in_se"]) == round(-0.5 / (1.0 + 0.36 / 3) ** 0.5, 2)
     assert (tmp_path / "f.png").stat().st_size > 0
 
 
@@ -117,5 +124,5 @@ def test_the_command_line_prints_the_table(tmp_path):
 
 def test_the_committed_published_table_holds_starpilot_train_and_test():
     published = published_ppo.read_published(published_ppo.PUBLISHED)
-    assert published["starpilot", "train"][1] == (1000000, 7.33, 0.12, 7.19, 7.4)
-    assert published["starpilot", "test"][1] == (1000000, 6.56, 0.54, 6.02, 7.11)
+    assert published["starpilot", "train"][1] == (1000000, 7.33, 0.12, 7.19, 7.4, (7.39, 7.19, 7.4))
+    assert published["starpilot", "test"][1][:5] == (1000000, 6.56, 0.54, 6.02, 7.11)
