@@ -502,7 +502,7 @@ def test_the_procgen_pairs_report_regenerates_from_the_finished_pairs(tmp_path):
         (runs / name).symlink_to(os.path.join(pairs, name))
     commands = [
         ["plot.py", str(runs), "--out", str(out)],
-        ["paper_claims.py", str(out)],
+        ["paper_claims.py", str(out), "--paired", "--without", "1"],
         ["published_ppo.py", *[str(runs / name) for name in names], "--csv", str(out / "published_ppo.csv")],
     ]
     for script, *args in commands:
@@ -830,14 +830,14 @@ def test_results_md_quotes_the_procgen_pairs_seeds_table():
         seeds = {(row["method"], int(row["seed"])): row for row in csv.DictReader(f)}
     pairs = sorted({seed for _, seed in seeds})
     with open(os.path.join(ROOT, "docs", "RESULTS.md")) as f:
-        section = f.read().split("### The finished pairs")[1].split("\n# ")[0]
+        section = f.read().split("### Seed by seed")[1].split("\n### ")[0]
     rows = {
         line.split(" | ")[0]: line.strip("| ").split(" | ")[1:] for line in section.splitlines() if line[:2] == "| "
     }
     columns = {  # seeds.csv's column: RESULTS.md's row, the decimals printed
         "final": ("| train return, last 10% of the episodes", 2),
         "test_final": ("| test return (full distribution), last 10% of the episodes", 2),
-        "whole_run_mean": ("| train return, mean of all episodes (sample efficiency)", 2),
+        "whole_run_mean": ("| train return, mean of all episodes (early sample efficiency)", 2),
         "test_whole_run_mean": ("| test return (full distribution), mean of all its episodes", 2),
         "value_loss_mean": ("| value loss, mean over the updates", 4),
         "policy_loss_mean": ("| policy loss, mean over the updates", 4),
@@ -850,6 +850,38 @@ def test_results_md_quotes_the_procgen_pairs_seeds_table():
     for seed in pairs:
         gaps = [float(seeds["bae", seed][column]) - float(seeds["gae", seed][column]) for column in columns]
         assert rows[f"| {seed}"] == [f"{gap:+.{d}f}" for gap, (_, d) in zip(gaps, columns.values())], f"pair {seed}"
+
+
+def test_results_md_quotes_the_procgen_pairs_claims_table():
+    """docs/RESULTS.md's Procgen answer table is report/claims.csv's rows (paper_claims.py --paired --without 1),
+    to the digits printed."""
+    with open(os.path.join(ROOT, "docs", "results", "procgen_pairs", "report", "claims.csv")) as f:
+        claims = list(csv.DictReader(f))
+    with open(os.path.join(ROOT, "docs", "RESULTS.md")) as f:
+        section = f.read().split("## The Procgen comparison")[1].split("### The answer")[1].split("\n### ")[0]
+    table = [line.strip("| ").split(" | ") for line in section.splitlines() if line.startswith("| BAE")]
+    names = {"final return": "final train return", "whole-run mean return": "whole-run mean train return"}
+
+    def interval(r, estimate, low, high):
+        return f"{float(r[estimate]):+.1f}% [{float(r[low]):+.1f}%, {float(r[high]):+.1f}%]"
+
+    expected = [
+        [
+            r["claim"].removesuffix(" on Procgen"),
+            names.get(r["score"], r["score"]),
+            r["pairs"],
+            "1M steps",
+            interval(r, "difference_pct", "difference_pct_ci_low", "difference_pct_ci_high"),
+            interval(r, "paired_mean_pct", "paired_bootstrap_ci_low", "paired_bootstrap_ci_high"),
+            interval(r, "paired_mean_pct", "paired_t_ci_low", "paired_t_ci_high"),
+            f"{float(r['sign_flip_p']):.3g}",
+            f"{float(r['detectable_pct']):.1f}%",
+            r["verdict"],
+            r["verdict_without_1"],
+        ]
+        for r in claims
+    ]
+    assert table == expected
 
 
 @pytest.mark.parametrize(
