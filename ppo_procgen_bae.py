@@ -13,6 +13,7 @@ import contextlib
 import ctypes
 import difflib
 import errno
+import fcntl
 import glob
 import hashlib
 import importlib.util
@@ -869,9 +870,12 @@ def find_checkpoint(args):
         return checkpoint, args.resume
     first_conflicts = None
     paths = glob.glob(os.path.join(args.run_dir, args.run_name or "*", "checkpoints", "update_*.pt"))
-    for path in sorted(paths, key=os.path.getmtime, reverse=True):
-        try:
+    update_of = lambda path: int(re.fullmatch(r"update_(\d+)\.pt", os.path.basename(path))[1])  # noqa: E731
+    for path in sorted(paths, key=lambda path: (update_of(path), os.path.getmtime(path)), reverse=True):
+        try:  # the highest update first: file times change with a copy, update numbers do not
             checkpoint = load_checkpoint(path)
+            if checkpoint.get("iteration") != update_of(path):
+                raise CheckpointError(f"{path} holds update {checkpoint.get('iteration')}, not the one it is named")
         except CheckpointError as e:
             print(f"{e}; trying an older one", file=sys.stderr)
             continue
@@ -885,24 +889,91 @@ def find_checkpoint(args):
     return None, None
 
 
+RUN_LOCKS = {}  # run folder: the descriptor by which this process holds the folder's lock while its run lasts
+
+
+SYSTEM_FOLDERS = ("/dev", "/proc", "/sys")
+
+
+def lock_run_folder(run_path):
+    """An exclusive lock (fcntl.flock) on the run folder, held until the run ends: the kernel drops it when the
+    process ends, however it ends, so a killed run leaves no stale lock. One line if another run holds it."""
+    with contextlib.suppress(KeyError, OSError):  # this process's earlier run of the folder (in-process callers)
+        os.close(RUN_LOCKS.pop(os.path.realpath(run_path)))
+    descriptor = os.open(run_path, os.O_RDONLY | os.O_DIRECTORY)
+    try:
+        fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(descriptor)
+        usage_error(
+            f"{run_path} is in use: another run holds its lock (wait for it to end, or choose another --run-name)"
+        )
+    RUN_LOCKS[os.path.realpath(run_path)] = descriptor
+
+
+def unlock_run_folder(run_path):
+    with contextlib.suppress(KeyError, OSError):
+        os.close(RUN_LOCKS.pop(os.path.realpath(run_path)))
+
+
+def claim_run_folder(run_path, checkpoint, own_folder, args):
+    """Make and lock run_path, then check that this run may write it (run_folder's rules); one line if not."""
+    try:
+        os.makedirs(run_path, exist_ok=True)
+        lock_run_folder(run_path)
+        used = any(glob.glob(os.path.join(run_path, files)) for files in RUN_FILES)
+        if used and checkpoint is not None and (own_folder is None or not os.path.samefile(own_folder, run_path)):
+            usage_error(
+                f"{run_path} holds another run's files: a resume writes only into its checkpoint's own run folder "
+                f"({own_folder or 'none: the checkpoint is not in a checkpoints folder'}) or a new or empty one"
+            )
+        if used and checkpoint is None:
+            if not args.replace_run:
+                why = (
+                    "--resume found no usable checkpoint in it" if args.resume else "a fresh start would write into it"
+                )
+                usage_error(
+                    f"{run_path} holds a run's files and {why}: continue it with --resume auto, choose another "
+                    "--run-name, or move it aside with --replace-run"
+                )
+            aside = f"{run_path}.replaced-{time.strftime('%Y%m%dT%H%M%S')}"
+            os.rename(run_path, aside)
+            unlock_run_folder(run_path)
+            os.makedirs(run_path)
+            lock_run_folder(run_path)
+            print(f"--replace-run: the run that was in {run_path} is now in {aside}")
+        with tempfile.TemporaryFile(dir=run_path) as f:  # room for the first logs, or a full disk now
+            f.write(bytes(1 << 16))
+            f.flush()
+    except OSError as e:
+        usage_error(f"cannot write the run folder {run_path}: {e.strerror}")
+
+
 def run_folder(args):
     """(checkpoint to resume or None, run folder), args.run_dir and args.run_name set to it, or one error line before
     any environment is built. The folder is --run-dir/--run-name where named, else the checkpoint's own (a copied or
-    renamed run writes where it now is), else a new name. A folder that holds a run's files (RUN_FILES) is written
-    only by a resume from its checkpoint: a fresh start into it is refused, or with --replace-run moves it aside."""
+    renamed run writes where it now is), else a new name. One run at a time writes a folder (lock_run_folder). A
+    folder that holds a run's files (RUN_FILES) is written only by a resume from its own checkpoint: a fresh start
+    into it, or a resume from another run's checkpoint, is refused, or with --replace-run moves it aside."""
     checkpoint, name = None, args.run_name
-    if name is not None and (not name.strip() or os.sep in name or name in (".", "..")):
-        usage_error(f"--run-name {name!r}: give a folder name (no '{os.sep}', not empty)")
+    for flag, part in (("--run-name", name), ("--exp-name", args.exp_name)):  # every part of a run's name
+        if part is not None and (not part.strip() or os.sep in part or part in (".", "..")):
+            usage_error(f"{flag} {part!r}: give a folder name (no '{os.sep}', not empty)")
+    run_dir = os.path.realpath(args.run_dir)
+    if any(run_dir == system or run_dir.startswith(system + os.sep) for system in SYSTEM_FOLDERS):
+        usage_error(f"--run-dir {args.run_dir}: a system folder ({run_dir}), not one for runs")
     if args.resume is not None:
         try:
             checkpoint, path = find_checkpoint(args)
         except CheckpointError as e:
             usage_error(str(e))
+    own_folder = None  # the run folder the checkpoint is in
+    if checkpoint is not None and os.path.basename(os.path.dirname(os.path.abspath(path))) == "checkpoints":
+        own_folder = os.path.dirname(os.path.dirname(os.path.abspath(path)))
     if checkpoint is not None and name is None:
-        checkpoints_dir = os.path.dirname(os.path.abspath(path))
-        if os.path.basename(checkpoints_dir) != "checkpoints":
+        if own_folder is None:
             usage_error(f"{path} is not in a run's checkpoints folder: name the run to continue with --run-name")
-        args.run_dir, args.run_name = os.path.split(os.path.dirname(checkpoints_dir))
+        args.run_dir, args.run_name = os.path.split(own_folder)
     if checkpoint is not None and checkpoint["iteration"] > args.num_iterations:
         usage_error(
             f"the checkpoint is after update {checkpoint['iteration']}, past --total-timesteps "
@@ -913,26 +984,15 @@ def run_folder(args):
             f"{args.env_id.replace('/', '-')}__{args.exp_name}__{args.method}__{args.seed}__{int(time.time())}"
         )
     run_path = os.path.join(args.run_dir, args.run_name)
-    if checkpoint is None and any(glob.glob(os.path.join(run_path, files)) for files in RUN_FILES):
-        if not args.replace_run:
-            why = "--resume found no usable checkpoint in it" if args.resume else "a fresh start would write into it"
-            usage_error(
-                f"{run_path} holds a run's files and {why}: continue it with --resume auto, choose another "
-                "--run-name, or move it aside with --replace-run"
-            )
-        aside = f"{run_path}.replaced-{time.strftime('%Y%m%dT%H%M%S')}"
-        os.rename(run_path, aside)
-        print(f"--replace-run: the run that was in {run_path} is now in {aside}")
     new = not os.path.exists(run_path)
     try:
-        os.makedirs(run_path, exist_ok=True)
-        with tempfile.TemporaryFile(dir=run_path) as f:  # room for the first logs, or a full disk now
-            f.write(bytes(1 << 16))
-            f.flush()
-    except OSError as e:
-        usage_error(f"cannot write the run folder {run_path}: {e.strerror}")
-    if new:  # made for the check only: a run refused later leaves nothing
-        os.rmdir(run_path)
+        claim_run_folder(run_path, checkpoint, own_folder, args)
+    except SystemExit:
+        if new and os.path.realpath(run_path) in RUN_LOCKS:  # made and locked for the checks: a refusal leaves nothing
+            with contextlib.suppress(OSError):
+                os.rmdir(run_path)
+        unlock_run_folder(run_path)
+        raise
     return checkpoint, run_path
 
 
@@ -1110,6 +1170,7 @@ class RunOutputs:
         for sig, handler in self.handlers.items():
             signal.signal(sig, handler)
         self.writer.close()
+        unlock_run_folder(self.path)
         if self.tracking is not None:
             self.tracking.finish()
 

@@ -159,11 +159,11 @@ def main(argv=None):
     rows = []
     for run in args.runs:
         name = os.path.basename(os.path.normpath(run))
-        try:
+        try:  # a bad name, or an event file that fails its checksums or does not parse
             env, method, _ = plot.parse_run_name(name) or ("runs", "bae", None)
+            scalars = read_scalars(run)
         except ValueError as e:
             p.exit(2, f"bae_diagnostics.py: error: {e}\n")
-        scalars = read_scalars(run)
         missing = [f"charts/bae_{tag}" for tag in TAGS if f"charts/bae_{tag}" not in scalars]
         if method == "gae" and missing:  # GAE's advantages are GAE's
             summary = {"updates": len(scalars.get("losses/value_loss", [])), "advantage_distance": 0.0}

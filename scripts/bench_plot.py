@@ -1,14 +1,18 @@
 """Time scripts/plot.py end to end against the plot.py of an earlier commit, and its log reader against
-TensorBoard's EventAccumulator, interleaved round by round.
+TensorBoard's EventAccumulator and against an earlier commit's reader, interleaved round by round.
 
-    python scripts/bench_plot.py [RUNS_DIR] [--baseline-commit REF] [--rounds 3] [--reading-only]
+    python scripts/bench_plot.py [RUNS_DIR] [--baseline-commit REF] [--reader-commit REF] [--rounds 3]
+                                 [--reading-only]
 
-RUNS_DIR defaults to docs/results/2M. The baseline is REF's scripts/plot.py and scripts/tensorboard_logs.py,
-taken with `git show` into a temporary folder and run with this Python. Prints each round's seconds and the
-medians; the target is plot.py at least 10x faster than the baseline on docs/results/2M.
+RUNS_DIR defaults to docs/results/2M; the readers read every run folder under it, at any depth. The
+baselines are REF's scripts/plot.py and scripts/tensorboard_logs.py, taken with `git show` into a temporary
+folder and run with this Python. Prints each round's seconds and the
+medians; the targets are plot.py at least 10x faster than the baseline on docs/results/2M, and the checked
+reader (record checksums) within 10% of the time of --reader-commit's, which read without them.
 """
 
 import argparse
+import importlib.util
 import logging
 import os
 import statistics
@@ -24,6 +28,7 @@ from tensorboard_logs import read_scalars  # noqa: E402
 
 def baseline_scripts(ref, folder):
     """REF's plot.py and tensorboard_logs.py written into folder; the path of its plot.py."""
+    os.makedirs(folder, exist_ok=True)
     for name in ("plot.py", "tensorboard_logs.py"):
         text = subprocess.run(
             ["git", "-C", ROOT, "show", f"{ref}:scripts/{name}"], capture_output=True, text=True, check=True
@@ -39,6 +44,17 @@ def seconds_of(command):
     return time.perf_counter() - start
 
 
+def baseline_reader(ref, folder):
+    """REF's read_scalars, imported from its tensorboard_logs.py written into folder."""
+    baseline_scripts(ref, folder)
+    spec = importlib.util.spec_from_file_location(
+        "baseline_tensorboard_logs", os.path.join(folder, "tensorboard_logs.py")
+    )
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.read_scalars
+
+
 def accumulator_read(run_path):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
@@ -48,11 +64,8 @@ def accumulator_read(run_path):
 
 
 def reading_seconds(runs_dir, reader):
-    runs = [
-        os.path.join(runs_dir, n)
-        for n in sorted(os.listdir(runs_dir))
-        if "__" in n and os.path.isdir(os.path.join(runs_dir, n))
-    ]
+    """Seconds to read every run folder (a folder holding event files) at any depth under runs_dir."""
+    runs = sorted(folder for folder, _, files in os.walk(runs_dir) if any("tfevents" in name for name in files))
     start = time.perf_counter()
     for run in runs:
         reader(run)
@@ -67,6 +80,9 @@ def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("runs_dir", nargs="?", default=os.path.join(ROOT, "docs", "results", "2M"))
     p.add_argument("--baseline-commit", default="05294b7", help="commit whose plot.py is the baseline")
+    p.add_argument(
+        "--reader-commit", default="e9be5f4", help="commit whose event reader (no checksums) is the reader's baseline"
+    )
     p.add_argument("--rounds", type=int, default=3, help="interleaved repetitions")
     p.add_argument("--reading-only", action="store_true", help="time only the log readers")
     args = p.parse_args()
@@ -78,14 +94,19 @@ def main():
     times = {
         "reading: EventAccumulator": [],
         "reading: tensorboard_logs": [],
+        f"reading: tensorboard_logs at {args.reader_commit}": [],
         f"plot.py at {args.baseline_commit}": [],
         "plot.py (this checkout)": [],
     }
     with tempfile.TemporaryDirectory() as tmp:
-        baseline = None if args.reading_only else baseline_scripts(args.baseline_commit, tmp)
+        baseline = None if args.reading_only else baseline_scripts(args.baseline_commit, os.path.join(tmp, "plot"))
+        unchecked = baseline_reader(args.reader_commit, os.path.join(tmp, "reader"))
         for _ in range(args.rounds):
             times["reading: EventAccumulator"].append(reading_seconds(args.runs_dir, accumulator_read))
             times["reading: tensorboard_logs"].append(reading_seconds(args.runs_dir, read_scalars))
+            times[f"reading: tensorboard_logs at {args.reader_commit}"].append(
+                reading_seconds(args.runs_dir, unchecked)
+            )
             if baseline:
                 for name, script in (
                     (f"plot.py at {args.baseline_commit}", baseline),
@@ -100,6 +121,8 @@ def main():
             report(name, rounds)
     first, second = (statistics.median(times[k]) for k in list(times)[:2])
     print(f"reader speed-up: {first / second:.1f}x")
+    unchecked_median = statistics.median(times[f"reading: tensorboard_logs at {args.reader_commit}"])
+    print(f"checked reader's time over {args.reader_commit}'s: {second / unchecked_median:.3f}")
     if not args.reading_only:
         old, new = (statistics.median(times[k]) for k in list(times)[2:])
         print(f"plot.py speed-up: {old / new:.1f}x")

@@ -45,10 +45,13 @@ def main():
     folders = run_folders(args.paths)
     if not folders:
         p.exit(2, f"platforms.py: error: no event files under {', '.join(args.paths)}\n")
+    try:  # every file read before the table is printed: a damaged one is one line
+        rows = [row for folder in folders for row in platform_rows(folder)]
+    except ValueError as e:
+        p.exit(2, f"platforms.py: error: {e}\n")
     print("| run | code | from step | platform |\n|---|---|---|---|")
-    for folder in folders:
-        for run, commit, step, text in platform_rows(folder):
-            print(f"| {run} | {commit} | {step} | {text} |")
+    for run, commit, step, text in rows:
+        print(f"| {run} | {commit} | {step} | {text} |")
 
 
 if __name__ == "__main__":

@@ -195,7 +195,10 @@ def main(argv=None):
         env, method, seed = parsed
         if (env, "train") not in published:
             fail(f"{run}: the published table has no {env} (it has {', '.join(sorted({e for e, _ in published}))})")
-        curves = run_curves(run)
+        try:
+            curves = run_curves(run)
+        except ValueError as e:  # an event file that fails its checksums or does not parse
+            fail(str(e))
         if not curves:
             fail(f"{run} has no episodes and updates logged yet")
         runs.setdefault((env, method), {})[seed] = curves

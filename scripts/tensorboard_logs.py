@@ -3,42 +3,70 @@ training scripts' methods.
 
 The event files are read directly, record by record, instead of through TensorBoard's EventAccumulator,
 whose pure-Python record reader and checksums make it several times slower on a sweep's logs
-(scripts/bench_plot.py --reading). The values and the purge of a resumed run are the same as its:
-tests/test_sweep_and_plot.py compares the two. Every script of the project that reads event files (plot.py,
-bae_diagnostics.py, published_ppo.py, the benchmarks and the tests) reads them through read_scalars.
+(scripts/bench_plot.py --reading). Each record's two checksums (masked CRC-32C of its length and of its data,
+TFRecord's format) are checked as TensorBoard's record reader checks them, with the crc32c package's hardware
+CRC; a bad one raises EventFileError, naming the file and the record's offset. The values and the purge of a
+resumed run are the same as EventAccumulator's: tests/test_sweep_and_plot.py compares the two. Every script of
+the project that reads event files (plot.py, bae_diagnostics.py, published_ppo.py, platforms.py, the
+benchmarks and the tests) reads them through this module.
 """
 
 import ast
 import os
 import struct
 
+from crc32c import crc32c
 from google.protobuf.message import DecodeError
 from tensorboard.compat.proto import event_pb2
 
 HEADER = struct.Struct("<QI")  # a record: uint64 length, uint32 checksum of it, data, uint32 checksum of the data
+CHECKSUM = struct.Struct("<I")
+
+
+class EventFileError(ValueError):
+    """An event file whose record fails its checksum or does not parse."""
+
+
+def masked_crc(data):
+    """TFRecord's masked CRC-32C of data: the CRC rotated right by 15 bits plus a constant, modulo 2^32."""
+    crc = crc32c(data)
+    return (((crc >> 15) | (crc << 17)) + 0xA282EAD8) & 0xFFFFFFFF
 
 
 def event_records(path):
-    """The serialised events of one event file, in order. A record cut short (a writer killed mid-record)
-    ends the file, as it does for TensorBoard. Checksums are not verified."""
+    """The serialised events of one event file, in order, each checked against its checksums. A record cut
+    short at the end (a writer killed mid-record) ends the file, as it does for TensorBoard; a record whose
+    length or data fails its checksum raises EventFileError."""
     with open(path, "rb") as f:
-        data = f.read()
+        data = memoryview(f.read())
     offset = 0
     while offset + HEADER.size <= len(data):
-        length, _ = HEADER.unpack_from(data, offset)
+        length, length_crc = HEADER.unpack_from(data, offset)
+        if masked_crc(data[offset : offset + 8]) != length_crc:
+            raise EventFileError(f"{path}: the record at byte {offset} fails its length checksum (a damaged file)")
         start = offset + HEADER.size
-        if start + length + 4 > len(data):
+        if start + length + CHECKSUM.size > len(data):
             break
-        yield data[start : start + length]
-        offset = start + length + 4
+        record = data[start : start + length]
+        if masked_crc(record) != CHECKSUM.unpack_from(data, start + length)[0]:
+            raise EventFileError(f"{path}: the record at byte {offset} fails its data checksum (a damaged file)")
+        yield bytes(record)
+        offset = start + length + CHECKSUM.size
+
+
+def parse_event(record, path):
+    try:
+        return event_pb2.Event.FromString(record)
+    except DecodeError:
+        raise EventFileError(f"{path} is not a readable TensorBoard event file") from None
 
 
 def opened_at(path):
     """When an event file's writer opened it: the wall time of its first event (the file_version every writer
-    writes first); inf for a file without one."""
+    writes first); inf for a file without a whole first record (event_records says what is wrong with it)."""
     with open(path, "rb") as f:
         header = f.read(HEADER.size)
-        if len(header) < HEADER.size:
+        if len(header) < HEADER.size or masked_crc(header[:8]) != HEADER.unpack(header)[1]:
             return float("inf")
         record = f.read(HEADER.unpack(header)[0])
     try:
@@ -62,13 +90,11 @@ def read_scalars(run_path, wall_time=False, tags=None):
     names = [n for n in os.listdir(run_path) if "tfevents" in n and os.path.isfile(os.path.join(run_path, n))]
     names.sort(key=lambda name: (opened_at(os.path.join(run_path, name)), name))
     scalars = {}
-    parse, start_status = event_pb2.Event.FromString, event_pb2.SessionLog.START
+    start_status = event_pb2.SessionLog.START
     for name in names:
-        for record in event_records(os.path.join(run_path, name)):
-            try:
-                event = parse(record)
-            except DecodeError:
-                raise ValueError(f"{os.path.join(run_path, name)} is not a readable TensorBoard event file") from None
+        path = os.path.join(run_path, name)
+        for record in event_records(path):
+            event = parse_event(record, path)
             kind = event.WhichOneof("what")
             if kind == "summary":
                 step = event.step
@@ -88,8 +114,9 @@ def read_texts(run_path, tag):
     names.sort(key=lambda name: (opened_at(os.path.join(run_path, name)), name))
     texts = []
     for name in names:
-        for record in event_records(os.path.join(run_path, name)):
-            event = event_pb2.Event.FromString(record)
+        path = os.path.join(run_path, name)
+        for record in event_records(path):
+            event = parse_event(record, path)
             for value in event.summary.value if event.WhichOneof("what") == "summary" else []:
                 if value.tag == f"{tag}/text_summary":
                     texts.append((event.step, value.tensor.string_val[0].decode()))

@@ -415,3 +415,147 @@ def test_a_full_disk_while_plot_writes_is_one_line(tmp_path, monkeypatch, capsys
     assert capsys.readouterr().err.strip().splitlines() == [
         f"plot.py: error: could not write to {out}: No space left on device ({out / 'all.png'})"
     ]
+
+
+# One run folder, one writer, one run; nothing read silently wrong.
+
+
+def event_file_with_returns(folder, returns):
+    """A run folder whose one event file logs charts/episodic_return and losses/value_loss; the file's path."""
+    from torch.utils.tensorboard import SummaryWriter
+
+    writer = SummaryWriter(str(folder))
+    for step, value in enumerate(returns, start=1):
+        writer.add_scalar("charts/episodic_return", value, step)
+        writer.add_scalar("losses/value_loss", 0.5, step)
+    writer.close()
+    [path] = glob.glob(str(folder / "events.out.tfevents.*"))
+    return path
+
+
+def record_offsets(path):
+    """The byte offset of each record of an event file."""
+    data, offsets, offset = open(path, "rb").read(), [], 0
+    while offset < len(data):
+        offsets.append(offset)
+        offset += 12 + struct.unpack_from("<Q", data, offset)[0] + 4
+    return offsets
+
+
+def flip_bit(path, byte, bit=0):
+    data = bytearray(open(path, "rb").read())
+    data[byte] ^= 1 << bit
+    open(path, "wb").write(bytes(data))
+
+
+@pytest.mark.parametrize("where", ["value", "length", "first header"])
+def test_event_files_are_read_with_their_checksums_and_a_bad_record_is_one_line(tmp_path, where):
+    """A flipped bit in a logged value, in a record's length or in the file's first header: the reader stops at
+    that record, naming the file and its offset, and every reader of event files says so in one line (the
+    reader used to read 20.21 as 5.9e-38, drop the rest of the file, or fail with a MemoryError)."""
+    from tensorboard_logs import EventFileError
+
+    run = tmp_path / "runs" / "starpilot__bae__1"
+    path = event_file_with_returns(run, [20.21, 29.78, 10.21, 15.0])
+    offsets = record_offsets(path)
+    target = {"value": offsets[-3], "length": offsets[3], "first header": 0}[where]
+    byte = {"value": target + 12 + struct.unpack_from("<Q", open(path, "rb").read(), target)[0] - 2}.get(
+        where, target + 2 if where == "length" else target + 7
+    )
+    flip_bit(path, byte, bit=6)
+    with pytest.raises(EventFileError, match=rf"{path}: the record at byte {target} fails its (length|data) checksum"):
+        read_scalars(str(run))
+    for script, *args in [
+        ("plot.py", str(tmp_path / "runs"), "--out", str(tmp_path)),
+        ("published_ppo.py", str(run)),
+        ("bae_diagnostics.py", str(run)),
+        ("platforms.py", str(run)),
+    ]:
+        command = [sys.executable, os.path.join(ROOT, "scripts", script), *args]
+        one_line(subprocess.run(command, capture_output=True, text=True), f"{script}: error:", f"byte {target} fails")
+
+
+def test_the_checked_reader_reads_an_intact_file_as_tensorboard_does(tmp_path):
+    path = event_file_with_returns(tmp_path, [20.21, 29.78])
+    assert [round(v, 2) for _, v in read_scalars(str(tmp_path))["charts/episodic_return"]] == [20.21, 29.78]
+    with open(path, "ab") as f:  # a record cut short at the end, as a writer killed mid-record leaves it
+        f.write(b"\x05\x00\x00")
+    assert len(read_scalars(str(tmp_path))["charts/episodic_return"]) == 2
+
+
+def tiny_run(run_dir, name, total, *flags):
+    """A tiny run with a constant learning rate, so that a resume may extend its budget."""
+    command = [
+        sys.executable,
+        SCRIPT,
+        *TINY,
+        "--no-anneal-lr",
+        "--total-timesteps",
+        str(total),
+        "--run-dir",
+        str(run_dir),
+    ]
+    return subprocess.run([*command, "--run-name", name, *flags], capture_output=True, text=True)
+
+
+@pytest.mark.slow
+def test_a_resume_from_another_runs_checkpoint_never_writes_into_a_used_folder(tmp_path):
+    """Runs A (seed 1) and B (seed 2) finished: resuming A's checkpoint under B's name is refused, B unchanged to
+    the byte (it used to replace B's checkpoints with seed 1's state and append seed 1's steps to its log); into
+    a new folder it resumes."""
+    for name, seed in (("A", "1"), ("B", "2")):
+        assert tiny_run(tmp_path, name, 64 * 3, "--seed", seed).returncode == 0
+    before = digests(tmp_path / "B")
+    resume = ["--seed", "1", "--resume", str(tmp_path / "A" / "checkpoints" / "update_000003.pt")]
+    refused = tiny_run(tmp_path, "B", 64 * 4, *resume)
+    one_line(refused, f"{tmp_path / 'B'} holds another run's files", f"({tmp_path / 'A'})")
+    assert digests(tmp_path / "B") == before
+    elsewhere = tiny_run(tmp_path, "A-longer", 64 * 4, *resume)
+    assert elsewhere.returncode == 0 and "after update 3" in elsewhere.stdout, elsewhere.stderr
+
+
+@pytest.mark.slow
+def test_one_run_at_a_time_writes_a_run_folder(tmp_path):
+    """Two starts at the same moment into one folder: one runs, the other is refused in one line (both used to
+    run, every step logged twice); a folder whose lock another process holds is refused and left as it was."""
+    import fcntl
+
+    command = [sys.executable, SCRIPT, *TINY, "--no-anneal-lr", "--total-timesteps", "128", "--run-dir", str(tmp_path)]
+    starts = [subprocess.Popen([*command, "--run-name", "run", "--seed", s], stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True) for s in ("1", "2")]  # fmt: skip
+    results = [(start.wait(), start.stderr.read()) for start in starts]
+    assert sorted(code for code, _ in results) == [0, 2], results
+    [refusal] = [err for code, err in results if code == 2]
+    assert len(refusal.strip().splitlines()) == 1 and ("is in use" in refusal or "holds a run's files" in refusal)
+    assert len(glob.glob(str(tmp_path / "run" / "events.out.tfevents.*"))) == 1
+    before = digests(tmp_path / "run")
+    holder = os.open(tmp_path / "run", os.O_RDONLY)
+    fcntl.flock(holder, fcntl.LOCK_EX)
+    try:
+        held = tiny_run(tmp_path, "run", 64 * 3, "--resume", "auto")
+    finally:
+        os.close(holder)
+    one_line(held, f"{tmp_path / 'run'} is in use: another run holds its lock")
+    assert digests(tmp_path / "run") == before
+    assert tiny_run(tmp_path, "run", 64 * 3, "--resume", "auto").returncode == 0  # the lock went with its holder
+
+
+@pytest.mark.slow
+def test_resume_auto_takes_the_highest_update_whatever_the_file_times(tmp_path):
+    """A copy without -t gives files new times: touching update 2 used to make --resume auto go on from it and
+    drop update 3."""
+    assert tiny_run(tmp_path, "run", 64 * 3).returncode == 0
+    os.utime(tmp_path / "run" / "checkpoints" / "update_000002.pt")
+    resumed = tiny_run(tmp_path, "run", 64 * 4, "--resume", "auto")
+    assert resumed.returncode == 0 and "after update 3" in resumed.stdout, resumed.stdout + resumed.stderr
+
+
+def test_every_part_of_a_run_name_stays_inside_the_run_dir_and_system_folders_are_refused(tmp_path):
+    escape = subprocess.run(
+        [sys.executable, SCRIPT, *TINY, "--total-timesteps", "64", "--run-dir", str(tmp_path / "runs"),
+         "--exp-name", "x/../../escape"], capture_output=True, text=True,
+    )  # fmt: skip
+    one_line(escape, "--exp-name 'x/../../escape': give a folder name")
+    assert not os.listdir(tmp_path)
+    for folder in ("/dev", "/proc/self", "/sys"):
+        one_line(tiny_run(folder, "run", 64), f"--run-dir {folder}: a system folder")
