@@ -113,13 +113,33 @@ def read_run(path, until=None):
 
 
 def run_folders(runs_dir):
-    """{folder name: (env, method, seed)} of the run folders in runs_dir, by name."""
+    """{folder name: (env, method, seed)} of the run folders in runs_dir, by name; two folders of one (env,
+    method, seed) are refused, naming both, never one of them dropped."""
     try:
         keys = {name: parse_run_name(name) for name in sorted(os.listdir(runs_dir))}
     except ValueError as e:
         print(f"plot.py: error: {e}", file=sys.stderr)
         sys.exit(2)
-    return {name: key for name, key in keys.items() if key and os.path.isdir(os.path.join(runs_dir, name))}
+    keys = {name: key for name, key in keys.items() if key and os.path.isdir(os.path.join(runs_dir, name))}
+    first = {}
+    for name, key in keys.items():
+        if key in first:
+            env, method, seed = key
+            print(
+                f"plot.py: error: two runs of {env} {method} seed {seed} in {runs_dir}: {first[key]} and {name} "
+                "(move one aside)",
+                file=sys.stderr,
+            )
+            sys.exit(2)
+        first[key] = name
+    return keys
+
+
+def run_length(data):
+    """The last step a run logged: that of its last update (losses/value_loss), else of any tag."""
+    if "losses/value_loss" in data:
+        return int(data["losses/value_loss"][0][-1])
+    return int(max(steps[-1] for tag, (steps, _) in data.items() if tag != "run_sps"))
 
 
 def load_runs(runs_dir, workers=None, envs=None, until=None):
@@ -134,6 +154,15 @@ def load_runs(runs_dir, workers=None, envs=None, until=None):
             upto = f" up to step {until}" if until is not None else ""
             raise ValueError(f"{os.path.join(runs_dir, name)} logs none of {', '.join(DRAWN_TAGS)}{upto}")
         runs[env][method][seed] = data
+    for env, by_method in runs.items():  # one table row compares runs of one length
+        lengths = {(m, seed): run_length(data) for m, seeds in by_method.items() for seed, data in seeds.items()}
+        if len(set(lengths.values())) > 1:
+            named = ", ".join(f"{m} seed {seed}: {steps:,}" for (m, seed), steps in sorted(lengths.items()))
+            upto = f"up to --until {until}" if until is not None else "so far"
+            raise ValueError(
+                f"the runs of {env} differ in length {upto} ({named} steps): compare them up to a common step "
+                f"with --until {min(lengths.values())}"
+            )
     return runs
 
 

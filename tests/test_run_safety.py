@@ -559,3 +559,22 @@ def test_every_part_of_a_run_name_stays_inside_the_run_dir_and_system_folders_ar
     assert not os.listdir(tmp_path)
     for folder in ("/dev", "/proc/self", "/sys"):
         one_line(tiny_run(folder, "run", 64), f"--run-dir {folder}: a system folder")
+
+
+def test_plot_refuses_two_runs_of_one_seed_and_names_runs_of_other_lengths(tmp_path):
+    """plot.py used to take one of two folders of one (env, method, seed) with no word, and to pool runs of
+    different lengths in one row."""
+    env = "dm_control-cartpole-three_poles-v0"
+    plot = [sys.executable, os.path.join(ROOT, "scripts", "plot.py"), str(tmp_path / "runs"), "--out", str(tmp_path)]
+    event_file_with_returns(tmp_path / "runs" / f"{env}__bae__1", [1.0, 2.0, 3.0, 4.0])
+    event_file_with_returns(tmp_path / "runs" / f"{env}__ppo_continuous_bae__bae__1__1700000000", [1.0, 2.0])
+    line = one_line(subprocess.run(plot, capture_output=True, text=True), f"two runs of {env} bae seed 1")
+    assert f"{env}__bae__1 and {env}__ppo_continuous_bae__bae__1__1700000000" in line
+    os.rename(
+        tmp_path / "runs" / f"{env}__ppo_continuous_bae__bae__1__1700000000",
+        tmp_path / "runs" / f"{env}__gae__1",
+    )
+    line = one_line(subprocess.run(plot, capture_output=True, text=True), f"the runs of {env} differ in length")
+    assert "(bae seed 1: 4, gae seed 1: 2 steps)" in line and line.endswith("with --until 2"), line
+    comparable = subprocess.run([*plot, "--until", "2"], capture_output=True, text=True)
+    assert comparable.returncode == 0, comparable.stderr
