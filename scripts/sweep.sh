@@ -2,13 +2,14 @@
 # Run a grid of methods x environments x seeds, locally or as a Slurm job array.
 #
 #   scripts/sweep.sh PRESET [--jobs N] [--dry-run] [--no-check] [--seeds S] [--total-timesteps T] [--envs A,B]
-#                    [--methods M,N] [--label L] [--code DIR] [--run-dir DIR] [--cpus C]
+#                    [--methods M,N] [--label L] [--code DIR] [--run-dir DIR] [--cpus C] [--max-runs N]
 #                    [--slurm [--gpus G] [--time HH:MM:SS] [--partition P] [--max-running K]
 #                             [--signal SECONDS] [--no-requeue]] [-- extra flags]
 #
 # Presets: paper-procgen, paper-dmc, paper-pybullet (the paper's grids) and smoke (a tiny grid);
 # --envs and --methods run comma-separated subsets with the preset's script and settings. --seeds
-# takes N (seeds 1..N), A-B or a comma list. Runs go environment by environment, seed by seed:
+# takes N (seeds 1..N), A-B or a comma list, each seed in the script's range; a sweep of more than --max-runs
+# runs (default 10,000) is refused. Runs go environment by environment, seed by seed:
 # every method's seed before the next seed, so that a partial sweep stays balanced. Each run is
 # named <env>__<method>__<seed> (<env>__<method>-<L>__<seed> with --label L, for a variant set by
 # the extra flags) under --run-dir (default runs/PRESET), logs to <run-dir>/logs/<name>.log
@@ -37,6 +38,7 @@ preset=$1; shift
 
 jobs=$(nproc); dry_run=0; check=1; slurm=0; seeds=""; total=""; run_dir=""; only_envs=""; only_methods=""; extra=()
 cpus=""; gpus=""; time_limit=""; partition=""; label=""; code=$root; max_running=""; signal_s=""; requeue=""
+max_runs=10000
 while [ $# -gt 0 ]; do
   case "$1" in
     --jobs) jobs=${2:?--jobs needs a value}; shift 2 ;;
@@ -55,15 +57,17 @@ while [ $# -gt 0 ]; do
     --label) label=${2:?--label needs a value}; shift 2 ;;
     --code) code=${2:?--code needs a value}; shift 2 ;;
     --max-running) max_running=${2:?--max-running needs a value}; shift 2 ;;
+    --max-runs) max_runs=${2:?--max-runs needs a value}; shift 2 ;;
     --signal) signal_s=${2:?--signal needs a value}; shift 2 ;;
     --no-requeue) requeue=0; shift ;;
     --) shift; extra=("$@"); break ;;
     *) die "unknown option '$1' (see --help)" ;;
   esac
 done
-for name in jobs total cpus max_running signal_s; do
+for name in jobs total cpus max_running max_runs signal_s; do
   value=${!name}
-  flag=${name/total/total-timesteps}; flag=${flag/max_running/max-running}; flag=${flag/signal_s/signal}
+  flag=${name/total/total-timesteps}; flag=${flag/max_running/max-running}; flag=${flag/max_runs/max-runs}
+  flag=${flag/signal_s/signal}
   [ -z "$value" ] || [[ "$value" =~ ^[1-9][0-9]*$ ]] || die "--$flag must be a positive integer, got '$value'"
 done
 [ -z "$gpus" ] || [[ "$gpus" =~ ^[0-9]+$ ]] || die "--gpus must be a non-negative integer, got '$gpus'"
@@ -113,13 +117,32 @@ if [ -n "$only_methods" ]; then
 fi
 seeds=${seeds:-$default_seeds}
 case "$seeds" in
-  *-*) [[ "$seeds" =~ ^([1-9][0-9]*)-([1-9][0-9]*)$ ]] && [ "${BASH_REMATCH[1]}" -le "${BASH_REMATCH[2]}" ] \
-         || die "--seeds A-B needs 1 <= A <= B, got '$seeds'"
-       seed_list=$(seq "${BASH_REMATCH[1]}" "${BASH_REMATCH[2]}") ;;
+  *-*) [[ "$seeds" =~ ^([1-9][0-9]*)-([1-9][0-9]*)$ ]] || die "--seeds A-B needs 1 <= A <= B, got '$seeds'"
+       ends=("${BASH_REMATCH[1]}" "${BASH_REMATCH[2]}") ;;
   *,*) [[ "$seeds" =~ ^[1-9][0-9]*(,[1-9][0-9]*)+$ ]] || die "--seeds must be N, A-B or a comma list, got '$seeds'"
-       seed_list=${seeds//,/ } ;;
+       IFS=, read -r -a ends <<< "$seeds" ;;
   *) [[ "$seeds" =~ ^[1-9][0-9]*$ ]] || die "--seeds must be N, A-B or a comma list, got '$seeds'"
-     seed_list=$(seq 1 "$seeds") ;;
+     ends=("$seeds") ;;
+esac
+# Every seed in the script's own range (its line SEED_RANGE = "[0, END)"), compared as digits: no overflow.
+seed_end=$(sed -n 's/^SEED_RANGE = "\[0, \([0-9]*\))".*/\1/p' "$code/$script"); seed_end=${seed_end:-1073741824}
+for seed in "${ends[@]}"; do
+  { [ ${#seed} -lt ${#seed_end} ] || { [ ${#seed} -eq ${#seed_end} ] && [[ "$seed" < "$seed_end" ]]; }; } \
+    || die "--seeds: seed $seed is outside $script's range [0, $seed_end)"
+done
+case "$seeds" in
+  *-*) [ "${ends[0]}" -le "${ends[1]}" ] || die "--seeds A-B needs 1 <= A <= B, got '$seeds'"
+       count=$(( ends[1] - ends[0] + 1 )) ;;
+  *,*) count=${#ends[@]} ;;
+  *) count=$seeds ;;
+esac
+runs=$(( count * ${#envs[@]} * ${#methods[@]} ))
+[ "$runs" -le "$max_runs" ] || die "$runs runs (${#envs[@]} environments x ${#methods[@]} methods x $count seeds): \
+more than --max-runs $max_runs"
+case "$seeds" in
+  *-*) seed_list=$(seq "${ends[0]}" "${ends[1]}") ;;
+  *,*) seed_list=${seeds//,/ } ;;
+  *) seed_list=$(seq 1 "$seeds") ;;
 esac
 total=${total:-$default_total}
 run_dir=$(realpath -m "${run_dir:-runs/$preset}")  # absolute: a job runs wherever Slurm starts it

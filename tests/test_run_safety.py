@@ -578,3 +578,27 @@ def test_plot_refuses_two_runs_of_one_seed_and_names_runs_of_other_lengths(tmp_p
     assert "(bae seed 1: 4, gae seed 1: 2 steps)" in line and line.endswith("with --until 2"), line
     comparable = subprocess.run([*plot, "--until", "2"], capture_output=True, text=True)
     assert comparable.returncode == 0, comparable.stderr
+
+
+@pytest.mark.parametrize(
+    "seeds, message",
+    [
+        (["--seeds", "1-1000000"], "4000000 runs (1 environments x 4 methods x 1000000 seeds): more than --max-runs"),
+        (["--seeds", "4294967295"], "more than --max-runs 10000"),
+        (["--seeds", "1,99999999999999999999"], "seed 99999999999999999999 is outside ppo_continuous_bae.py's range"),
+        (
+            ["--seeds", "4294967296-4294967297"],
+            "seed 4294967296 is outside ppo_continuous_bae.py's range [0, 4294967296)",
+        ),
+        (
+            ["--seeds", "1-3", "--max-runs", "11"],
+            "12 runs (1 environments x 4 methods x 3 seeds): more than --max-runs 11",
+        ),
+    ],
+)
+def test_the_sweeps_seeds_are_in_the_scripts_range_and_its_size_bounded(tmp_path, seeds, message):
+    """Seeds past the script's range used to pass the sweep's check and fail at each run's start, and a huge
+    --seeds ran for minutes before anything was said."""
+    command = ["bash", SWEEP, "smoke", *seeds, "--dry-run", "--no-check", "--run-dir", str(tmp_path)]
+    one_line(subprocess.run(command, capture_output=True, text=True, timeout=60), "sweep.sh: error:", message)
+    assert not os.listdir(tmp_path)
