@@ -155,7 +155,7 @@ threads=$(( $(nproc) / jobs )); [ "$threads" -ge 1 ] || threads=1
 [ "$slurm" = 1 ] && threads=1
 [ -n "$cpus" ] && threads=$cpus
 
-names=(); commands=()
+names=(); commands=(); run_envs=(); run_methods=(); run_seeds=()
 for env in "${envs[@]}"; do
   for seed in $seed_list; do
     for method in "${methods[@]}"; do
@@ -164,6 +164,7 @@ for env in "${envs[@]}"; do
            --total-timesteps "$total" --run-dir "$run_dir" --run-name "$name" --resume auto
            --num-threads "$threads" "${preset_flags[@]}" "${extra[@]}")
       names+=("$name"); commands+=("$(printf '%q ' "${cmd[@]}")")
+      run_envs+=("$env"); run_methods+=("$method"); run_seeds+=("$seed")
     done
   done
 done
@@ -175,10 +176,17 @@ for name in "${names[@]}"; do
   [[ "$listed" == *" $name "* ]] && die "the run $name is listed twice (a repeated method or seed)"
   listed+="$name "
 done
+# A run marked finished (<name>.done) is skipped only if it ran the sweep's settings: the arguments saved in its
+# model.pt or newest checkpoint, compared by the script's own argument_conflicts (as --resume auto compares
+# them), and its --total-timesteps, which a marker restored empty (collect_runs.sh --restore) takes from them.
+marked=""
+for i in "${!names[@]}"; do
+  [ -e "$run_dir/logs/${names[$i]}.done" ] && marked+="${names[$i]} ${run_envs[$i]} ${run_methods[$i]} ${run_seeds[$i]}"$'\n'
+done
 checker=python3; [ -x "$code/.venv/bin/python" ] && checker=$code/.venv/bin/python
-[ "$check" = 0 ] || "$checker" - "$code" "$script" "${envs[@]}" -- "${methods[@]}" -- --total-timesteps "$total" \
-  "${preset_flags[@]}" "${extra[@]}" <<'EOF' || exit 2
-import importlib, sys
+[ "$check" = 0 ] || SWEEP_MARKED=$marked SWEEP_RUN_DIR=$run_dir SWEEP_DRY_RUN=$dry_run SWEEP_ROOT=$root "$checker" - "$code" "$script" \
+  "${envs[@]}" -- "${methods[@]}" -- --total-timesteps "$total" "${preset_flags[@]}" "${extra[@]}" <<'EOF' || exit 2
+import ast, glob, importlib, os, re, sys
 
 code, script, rest = sys.argv[1], sys.argv[2], sys.argv[3:]
 envs, rest = rest[: rest.index("--")], rest[rest.index("--") + 1 :]
@@ -192,6 +200,54 @@ if hasattr(module, "build_parser"):
     for env in envs:
         for method in methods:  # a flag one of the methods would not use is refused
             module.parse_args(["--env-id", env, "--method", method, *flags])
+run_dir = os.environ["SWEEP_RUN_DIR"]
+
+
+def logged_arguments(folder):
+    """The arguments a run logged at its fresh start (its hyperparameters table), where it kept no model or
+    checkpoint (a finished run collected without --save-model)."""
+    sys.path.insert(0, os.path.join(os.environ["SWEEP_ROOT"], "scripts"))
+    from tensorboard_logs import read_texts
+
+    texts = read_texts(folder, "hyperparameters")
+    if not texts:
+        raise ValueError(f"{folder} holds no model.pt, checkpoint or logged hyperparameters")
+    recorded = {}
+    for key, value in re.findall(r"^\|([^|]+)\|([^|]*)\|$", texts[0][1], re.MULTILINE)[2:]:  # past the header
+        try:
+            recorded[key] = ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            recorded[key] = value
+    return recorded
+
+
+update = lambda path: int(re.search(r"update_(\d+)\.pt$", path)[1])  # noqa: E731
+for line in os.environ["SWEEP_MARKED"].splitlines() if hasattr(module, "argument_conflicts") else []:
+    name, env, method, seed = line.split()
+    marker, folder = os.path.join(run_dir, "logs", f"{name}.done"), os.path.join(run_dir, name)
+    saved = sorted(glob.glob(os.path.join(folder, "checkpoints", "update_*.pt")), key=update, reverse=True)
+    saved = [path for path in [os.path.join(folder, "model.pt")] if os.path.exists(path)] + saved
+    try:
+        recorded = module.load_checkpoint(saved[0])["args"] if saved else logged_arguments(folder)
+    except (module.CheckpointError, ValueError, OSError) as e:
+        sys.exit(f"sweep.sh: error: {name} is marked finished, but its arguments cannot be read: {e}")
+    saved = saved or [f"{folder}'s event files"]
+    current = vars(module.parse_args(["--env-id", env, "--method", method, "--seed", seed, *flags]))
+    reached = open(marker).read().strip()
+    if not reached and os.environ["SWEEP_DRY_RUN"] == "0":  # restored without content: from the run's own files
+        with open(f"{marker}.tmp", "w") as f:
+            f.write(f"{recorded['total_timesteps']}\n")
+        os.replace(f"{marker}.tmp", marker)
+    if int(reached or recorded["total_timesteps"]) < current["total_timesteps"]:
+        continue  # not finished at this budget: it goes on from its checkpoint (or its script says why not)
+    conflicts = module.argument_conflicts(recorded, current)
+    if recorded["total_timesteps"] != current["total_timesteps"] and not any("--total-timesteps" in c for c in conflicts):
+        conflicts.append(f"--total-timesteps {current['total_timesteps']} (run: {recorded['total_timesteps']})")
+    if conflicts:
+        sys.exit(
+            f"sweep.sh: error: {name} is marked finished but ran other settings: {'; '.join(conflicts)} "
+            f"({saved[0]}; move the run aside, or sweep with its settings)"
+        )
 EOF
 
 slurm_job() {

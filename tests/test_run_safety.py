@@ -602,3 +602,28 @@ def test_the_sweeps_seeds_are_in_the_scripts_range_and_its_size_bounded(tmp_path
     command = ["bash", SWEEP, "smoke", *seeds, "--dry-run", "--no-check", "--run-dir", str(tmp_path)]
     one_line(subprocess.run(command, capture_output=True, text=True, timeout=60), "sweep.sh: error:", message)
     assert not os.listdir(tmp_path)
+
+
+@pytest.mark.slow
+def test_the_sweep_skips_a_finished_run_only_if_it_ran_the_sweeps_settings(tmp_path):
+    """A finished run used to be skipped whatever the sweep's flags, and a marker restored empty by
+    collect_runs.sh made a run of another length 'finished'. Now the sweep stops before anything runs, naming
+    the run and the flags that differ, and an empty marker is filled from the run's own files."""
+    runs, kept = tmp_path / "runs", tmp_path / "kept"
+    sweep = ["bash", SWEEP, "smoke", "--methods", "gae", "--seeds", "1", "--run-dir", str(runs)]
+    assert subprocess.run(sweep, capture_output=True, text=True).returncode == 0
+    before = digests(runs)
+    other = subprocess.run([*sweep, "--", "--learning-rate", "0.5"], capture_output=True, text=True)
+    line = one_line(other, "dm_control-cartpole-three_poles-v0__gae__1 is marked finished but ran other settings")
+    assert "--learning-rate 0.5 (checkpoint: 0.0003)" in line and digests(runs) == before
+    collect = os.path.join(ROOT, "scripts", "collect_runs.sh")
+    for args in ([str(runs), str(kept)], ["--restore", str(kept), str(tmp_path / "restored")]):
+        assert subprocess.run(["bash", collect, *args], capture_output=True).returncode == 0
+    restored = [*sweep[:-1], str(tmp_path / "restored")]
+    marker = tmp_path / "restored" / "logs" / "dm_control-cartpole-three_poles-v0__gae__1.done"
+    assert marker.read_text() == ""  # collect_runs.sh keeps no model of a run without --save-model
+    shorter = subprocess.run([*restored, "--total-timesteps", "64"], capture_output=True, text=True)
+    one_line(shorter, "is marked finished but ran other settings: --total-timesteps 64 (checkpoint: 128", "event files")
+    same = subprocess.run(restored, capture_output=True, text=True)
+    assert same.returncode == 0 and "skip    dm_control-cartpole-three_poles-v0__gae__1 (finished)" in same.stdout
+    assert marker.read_text() == "128\n"
