@@ -9,7 +9,8 @@
 # (--save-model), not its checkpoints. With --unfinished, each run that has a checkpoint and is
 # not finished is copied too, with its newest checkpoint only (DEST/<name>/checkpoints/), so that a
 # run longer than a working stretch survives the machine. Runs already in DEST are replaced (a run
-# that finished loses the checkpoint kept while it was unfinished). Prints each run it copied.
+# that finished loses the checkpoint kept while it was unfinished), unless DEST's copy is further on (its
+# last logged update at a later step): that one is kept, and said so. Prints each run it copied.
 # --restore puts DEST's runs back under RUN_DIR (where RUN_DIR does not hold them already): event
 # files, checkpoints and model.pt in RUN_DIR/<name>/, train.log as RUN_DIR/logs/<name>.log, and an
 # empty RUN_DIR/logs/<name>.done for a run without a checkpoint (finished); the sweep started again
@@ -50,6 +51,9 @@ fi
 
 run_dir=$1; dest=$2
 [ -d "$run_dir/logs" ] || die "no sweep logs under '$run_dir' (expected $run_dir/logs)"
+root=$(cd "$(dirname "$0")/.." && pwd)
+python=${PYTHON:-python3}; [ -n "${PYTHON:-}" ] || [ ! -x "$root/.venv/bin/python" ] || python=$root/.venv/bin/python
+last_step() { "$python" "$root/scripts/tensorboard_logs.py" "$1" || exit 2; }  # of a run's last logged update
 mkdir -p "$dest"
 copied=0
 for folder in "$run_dir"/*/; do
@@ -61,6 +65,13 @@ for folder in "$run_dir"/*/; do
   fi
   events=("$folder"events.out.tfevents.*)
   [ ${#events[@]} -gt 0 ] || die "$name has no event files"
+  if [ -d "$dest/$name" ]; then  # never an older state over a newer one
+    ours=$(last_step "$folder"); theirs=$(last_step "$dest/$name")
+    if [ "$theirs" -gt "$ours" ]; then
+      echo "kept    $name in $dest: its copy there is further on (step $theirs) than $run_dir's (step $ours)"
+      continue
+    fi
+  fi
   staging=$(mktemp -d "$dest/.$name.XXXXXX")  # filled first, then moved into place
   cp -p "${events[@]}" "$staging/"
   [ -e "$run_dir/logs/$name.log" ] && cp -p "$run_dir/logs/$name.log" "$staging/train.log"

@@ -11,9 +11,11 @@ the project that reads event files (plot.py, bae_diagnostics.py, published_ppo.p
 benchmarks and the tests) reads them through this module.
 """
 
+import argparse
 import ast
 import os
 import struct
+import sys
 
 from crc32c import crc32c
 from google.protobuf.message import DecodeError
@@ -131,3 +133,24 @@ def training_methods():
             getattr(n.targets[0], "id", None): n.value for n in ast.parse(f.read()).body if isinstance(n, ast.Assign)
         }
     return ast.literal_eval(assigned["METHODS"])
+
+
+def last_update_step(run_path):
+    """The step of a run's last logged update (losses/value_loss), 0 before its first."""
+    return max(
+        (step for step, _ in read_scalars(run_path, tags={"losses/value_loss"}).get("losses/value_loss", [])), default=0
+    )
+
+
+def main():
+    p = argparse.ArgumentParser(description="The step of a run folder's last logged update (for shell scripts).")
+    p.add_argument("run", help="a run folder")
+    args = p.parse_args()
+    try:
+        print(last_update_step(args.run))
+    except (ValueError, OSError) as e:
+        p.exit(2, f"tensorboard_logs.py: error: {e}\n")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -627,3 +627,23 @@ def test_the_sweep_skips_a_finished_run_only_if_it_ran_the_sweeps_settings(tmp_p
     same = subprocess.run(restored, capture_output=True, text=True)
     assert same.returncode == 0 and "skip    dm_control-cartpole-three_poles-v0__gae__1 (finished)" in same.stdout
     assert marker.read_text() == "128\n"
+
+
+@pytest.mark.slow
+def test_collect_runs_never_replaces_a_newer_copy_with_an_older_one(tmp_path):
+    """Collecting a run at update 6 and then an older copy of it at update 2 used to leave update 2."""
+    collect = os.path.join(ROOT, "scripts", "collect_runs.sh")
+    for sweep, updates in (("newer", 6), ("older", 2)):
+        assert tiny_run(tmp_path / sweep, "run", 64 * updates).returncode == 0
+        (tmp_path / sweep / "logs").mkdir()
+        (tmp_path / sweep / "logs" / "run.done").write_text(f"{64 * updates}\n")
+    kept = tmp_path / "kept"
+    assert subprocess.run(["bash", collect, str(tmp_path / "newer"), str(kept)], capture_output=True).returncode == 0
+    before = digests(kept)
+    older = subprocess.run(["bash", collect, str(tmp_path / "older"), str(kept)], capture_output=True, text=True)
+    assert older.returncode == 0, older.stderr
+    assert (
+        f"kept    run in {kept}: its copy there is further on (step 384) than {tmp_path / 'older'}'s (step 128)"
+        in older.stdout
+    )
+    assert digests(kept) == before
