@@ -8,6 +8,7 @@ epoch_batch (RAD's and DrAC's augmented batch) and ppo_loss (DrAC's regulariser)
 """
 
 import argparse
+import atexit
 import contextlib
 import difflib
 import errno
@@ -17,6 +18,7 @@ import hashlib
 import importlib
 import importlib.util
 import io
+import numbers
 import os
 import platform
 import random
@@ -942,6 +944,8 @@ def run_folder(args):
             checkpoint, path = find_checkpoint(args)
         except CheckpointError as e:
             usage_error(str(e))
+        if checkpoint is not None:
+            checkpoint["resumed_from"] = path  # the run's last good checkpoint until it writes one
     own_folder = None  # the run folder the checkpoint is in
     if checkpoint is not None and os.path.basename(os.path.dirname(os.path.abspath(path))) == "checkpoints":
         own_folder = os.path.dirname(os.path.dirname(os.path.abspath(path)))
@@ -968,6 +972,8 @@ def run_folder(args):
                 os.rmdir(run_path)
         unlock_run_folder(run_path)
         raise
+    if new:  # a run refused before it logs anything (its state, its environments) leaves no folder either
+        atexit.register(lambda: os.path.isdir(run_path) and not os.listdir(run_path) and os.rmdir(run_path))
     return checkpoint, run_path
 
 
@@ -998,9 +1004,64 @@ def checkpoint_state(args, iteration, global_step, stateful, generators):
     return {"args": vars(args), "iteration": iteration, "global_step": global_step, **state, "rng": rng}
 
 
+def expected_state(obj):
+    """The state a checkpoint must hold for obj: what it reads now, an Adam optimiser's as it is after a step."""
+    state = next(read for kind, read, _ in STATE_KINDS if isinstance(obj, kind))(obj)
+    if isinstance(obj, torch.optim.Adam):
+        params = [p for group in obj.param_groups for p in group["params"]]
+        step = torch.zeros((), dtype=torch.float32, device=params[0].device)
+        state["state"] = {i: {"step": step, "exp_avg": p, "exp_avg_sq": p} for i, p in enumerate(params)}
+    return state
+
+
+def state_difference(live, saved, where):
+    """Where saved differs from live in kind, keys, length, shape or dtype; '' where it fits."""
+    if isinstance(live, (torch.Tensor, np.ndarray, np.generic)):  # numpy: an array or a scalar of its shape
+        if isinstance(saved, torch.Tensor) != isinstance(live, torch.Tensor) or not hasattr(saved, "dtype"):
+            return f"{where} is a {type(saved).__name__}, not a {type(live).__name__}"
+        if saved.shape != live.shape or saved.dtype != live.dtype:
+            return f"{where} is {saved.dtype} {tuple(saved.shape)}, not {live.dtype} {tuple(live.shape)}"
+        return ""
+    if isinstance(live, dict):
+        if not isinstance(saved, dict) or saved.keys() != live.keys():
+            keys = sorted(map(str, saved)) if isinstance(saved, dict) else type(saved).__name__
+            return f"{where} holds {keys}, not {sorted(map(str, live))}"
+        return next((d for k in live if (d := state_difference(live[k], saved[k], f"{where}[{k!r}]"))), "")
+    if isinstance(live, (list, tuple)):
+        if not isinstance(saved, type(live)) or len(saved) != len(live):
+            entries = f" of {len(saved)}" if isinstance(saved, (list, tuple)) else ""
+            return f"{where} is a {type(saved).__name__}{entries}, not a {type(live).__name__} of {len(live)}"
+        return next((d for i, x in enumerate(live) if (d := state_difference(x, saved[i], f"{where}[{i}]"))), "")
+    kind = lambda x: next((k for k in (bool, numbers.Integral, numbers.Real) if isinstance(x, k)), type(x))  # noqa: E731
+    return "" if kind(saved) is kind(live) else f"{where} is a {type(saved).__name__}, not a {type(live).__name__}"
+
+
+def checkpoint_difference(checkpoint, stateful, generators, args):
+    """What in a checkpoint does not fit this run's objects, or its counters out of range; '' if nothing."""
+    if checkpoint["global_step"] != checkpoint["iteration"] * checkpoint["args"].get("batch_size", -1):
+        return f"global_step {checkpoint['global_step']} is not {checkpoint['iteration']} updates of the run's batch"
+    for name, obj in stateful.items():
+        if isinstance(obj, deque):  # the recent returns: at most maxlen numbers
+            saved = checkpoint.get(name)
+            if not isinstance(saved, list) or len(saved) > obj.maxlen:
+                return f"{name} is not a list of at most {obj.maxlen} returns"
+        elif name not in checkpoint:
+            return f"it holds no {name}"
+        elif difference := state_difference(expected_state(obj), checkpoint[name], name):
+            return difference
+    live = checkpoint_state(args, 0, 0, {}, generators)["rng"]
+    saved = checkpoint["rng"]  # a CUDA state comes with the machine: not compared
+    if not isinstance(saved, dict):
+        return f"rng is a {type(saved).__name__}, not a dict"
+    return state_difference({**live, "cuda": None}, {**saved, "cuda": None}, "rng")
+
+
 def restore_state(checkpoint, stateful, generators, run_path, args):
-    """A checkpoint's state put back into a new run's objects; the first update to run and the step count."""
+    """A checkpoint's state put back into a new run's objects, once its whole structure is checked against
+    theirs; the first update to run and the step count."""
     restore = lambda obj, s: next(put for kind, _, put in STATE_KINDS if isinstance(obj, kind))(obj, s)  # noqa: E731
+    if difference := checkpoint_difference(checkpoint, stateful, generators, args):
+        usage_error(f"the checkpoint's state does not fit this run: {difference}")
     try:
         for name, obj in stateful.items():
             restore(obj, checkpoint[name])
@@ -1097,7 +1158,8 @@ class RunOutputs:
     """What a run writes (logs, W&B, videos, checkpoints, model) and when a stop signal ends it."""
 
     def __init__(self, args, path, checkpoint, stop):
-        self.args, self.path, self.last_checkpoint, self.tracking = args, path, None, None
+        self.args, self.path, self.tracking = args, path, None
+        self.last_checkpoint = checkpoint["resumed_from"] if checkpoint else None
         self.stop_signal, self.handlers = stop
         if args.track:  # before the writer: wandb mirrors what it writes
             import wandb

@@ -2,7 +2,7 @@
 TensorBoard's EventAccumulator and against an earlier commit's reader, interleaved round by round.
 
     python scripts/bench_plot.py [RUNS_DIR] [--baseline-commit REF] [--reader-commit REF] [--rounds 3]
-                                 [--reading-only]
+                                 [--reading-only] [--no-accumulator]
 
 RUNS_DIR defaults to docs/results/2M; the readers read every run folder under it, at any depth. The
 baselines are REF's scripts/plot.py and scripts/tensorboard_logs.py, taken with `git show` into a temporary
@@ -85,6 +85,7 @@ def main():
     )
     p.add_argument("--rounds", type=int, default=3, help="interleaved repetitions")
     p.add_argument("--reading-only", action="store_true", help="time only the log readers")
+    p.add_argument("--no-accumulator", action="store_true", help="leave out EventAccumulator (minutes on docs/results)")
     args = p.parse_args()
     if args.rounds < 1:
         p.error("--rounds must be at least 1")
@@ -102,7 +103,8 @@ def main():
         baseline = None if args.reading_only else baseline_scripts(args.baseline_commit, os.path.join(tmp, "plot"))
         unchecked = baseline_reader(args.reader_commit, os.path.join(tmp, "reader"))
         for _ in range(args.rounds):
-            times["reading: EventAccumulator"].append(reading_seconds(args.runs_dir, accumulator_read))
+            if not args.no_accumulator:
+                times["reading: EventAccumulator"].append(reading_seconds(args.runs_dir, accumulator_read))
             times["reading: tensorboard_logs"].append(reading_seconds(args.runs_dir, read_scalars))
             times[f"reading: tensorboard_logs at {args.reader_commit}"].append(
                 reading_seconds(args.runs_dir, unchecked)
@@ -119,8 +121,9 @@ def main():
     for name, rounds in times.items():
         if rounds:
             report(name, rounds)
-    first, second = (statistics.median(times[k]) for k in list(times)[:2])
-    print(f"reader speed-up: {first / second:.1f}x")
+    second = statistics.median(times["reading: tensorboard_logs"])
+    if not args.no_accumulator:
+        print(f"reader speed-up: {statistics.median(times['reading: EventAccumulator']) / second:.1f}x")
     unchecked_median = statistics.median(times[f"reading: tensorboard_logs at {args.reader_commit}"])
     print(f"checked reader's time over {args.reader_commit}'s: {second / unchecked_median:.3f}")
     if not args.reading_only:

@@ -17,6 +17,7 @@ import os
 import struct
 import sys
 
+import numpy as np
 from crc32c import crc32c
 from google.protobuf.message import DecodeError
 from tensorboard.compat.proto import event_pb2
@@ -29,36 +30,49 @@ class EventFileError(ValueError):
     """An event file whose record fails its checksum or does not parse."""
 
 
-def masked_crc(data):
-    """TFRecord's masked CRC-32C of data: the CRC rotated right by 15 bits plus a constant, modulo 2^32."""
-    crc = crc32c(data)
+def masked_crc(crc):
+    """TFRecord's mask of CRC-32C values (ints or a numpy array): rotated right by 15 bits plus a constant."""
     return (((crc >> 15) | (crc << 17)) + 0xA282EAD8) & 0xFFFFFFFF
 
 
 def event_records(path):
-    """The serialised events of one event file, in order, each checked against its checksums. A record cut
-    short at the end (a writer killed mid-record) ends the file, as it does for TensorBoard; a record whose
-    length or data fails its checksum raises EventFileError."""
+    """The serialised events of one event file, in order, the whole file checked against its checksums before
+    the first is returned. A record cut short at the end (a writer killed mid-record) ends the file, as it does
+    for TensorBoard; a record whose length or data fails its checksum raises EventFileError."""
     with open(path, "rb") as f:
-        data = memoryview(f.read())
-    offset = 0
-    while offset + HEADER.size <= len(data):
+        data = f.read()
+    offsets, records, length_crcs = [], [], {}  # the records' lengths repeat: each length's checksum once
+    offset, end = 0, len(data)
+    while offset + HEADER.size <= end:
+        length_bytes = data[offset : offset + 8]
         length, length_crc = HEADER.unpack_from(data, offset)
-        if masked_crc(data[offset : offset + 8]) != length_crc:
-            raise EventFileError(f"{path}: the record at byte {offset} fails its length checksum (a damaged file)")
+        if length_crcs.get(length_bytes) != length_crc:
+            if masked_crc(crc32c(length_bytes)) != length_crc:
+                raise EventFileError(f"{path}: the record at byte {offset} fails its length checksum (a damaged file)")
+            length_crcs[length_bytes] = length_crc
         start = offset + HEADER.size
-        if start + length + CHECKSUM.size > len(data):
+        if start + length + CHECKSUM.size > end:
             break
-        record = data[start : start + length]
-        if masked_crc(record) != CHECKSUM.unpack_from(data, start + length)[0]:
-            raise EventFileError(f"{path}: the record at byte {offset} fails its data checksum (a damaged file)")
-        yield bytes(record)
+        offsets.append(offset)
+        records.append(data[start : start + length])
         offset = start + length + CHECKSUM.size
+    if records:  # each record's data checksum, compared all at once
+        stored_at = np.array(offsets) + HEADER.size + np.array([len(r) for r in records])
+        raw = np.frombuffer(data, np.uint8)[stored_at[:, None] + np.arange(4)].astype(np.uint64)
+        stored = raw[:, 0] | raw[:, 1] << 8 | raw[:, 2] << 16 | raw[:, 3] << 24
+        computed = masked_crc(np.array([crc32c(r) for r in records], np.uint64))
+        bad = np.flatnonzero(computed != stored)
+        if len(bad):
+            raise EventFileError(
+                f"{path}: the record at byte {offsets[bad[0]]} fails its data checksum (a damaged file)"
+            )
+    return records
 
 
-def parse_event(record, path):
+def parse_event(event, record, path):
+    """The record parsed into the Event message event (reused: cheaper than a new message per record)."""
     try:
-        return event_pb2.Event.FromString(record)
+        event.ParseFromString(record)
     except DecodeError:
         raise EventFileError(f"{path} is not a readable TensorBoard event file") from None
 
@@ -68,7 +82,7 @@ def opened_at(path):
     writes first); inf for a file without a whole first record (event_records says what is wrong with it)."""
     with open(path, "rb") as f:
         header = f.read(HEADER.size)
-        if len(header) < HEADER.size or masked_crc(header[:8]) != HEADER.unpack(header)[1]:
+        if len(header) < HEADER.size or masked_crc(crc32c(header[:8])) != HEADER.unpack(header)[1]:
             return float("inf")
         record = f.read(HEADER.unpack(header)[0])
     try:
@@ -92,11 +106,11 @@ def read_scalars(run_path, wall_time=False, tags=None):
     names = [n for n in os.listdir(run_path) if "tfevents" in n and os.path.isfile(os.path.join(run_path, n))]
     names.sort(key=lambda name: (opened_at(os.path.join(run_path, name)), name))
     scalars = {}
-    start_status = event_pb2.SessionLog.START
+    start_status, event = event_pb2.SessionLog.START, event_pb2.Event()  # one message, parsed into again and again
     for name in names:
         path = os.path.join(run_path, name)
         for record in event_records(path):
-            event = parse_event(record, path)
+            parse_event(event, record, path)
             kind = event.WhichOneof("what")
             if kind == "summary":
                 step = event.step
@@ -114,11 +128,11 @@ def read_texts(run_path, tag):
     read_scalars reads them; no purge applied (a text is logged once per start)."""
     names = [n for n in os.listdir(run_path) if "tfevents" in n and os.path.isfile(os.path.join(run_path, n))]
     names.sort(key=lambda name: (opened_at(os.path.join(run_path, name)), name))
-    texts = []
+    texts, event = [], event_pb2.Event()
     for name in names:
         path = os.path.join(run_path, name)
         for record in event_records(path):
-            event = parse_event(record, path)
+            parse_event(event, record, path)
             for value in event.summary.value if event.WhichOneof("what") == "summary" else []:
                 if value.tag == f"{tag}/text_summary":
                     texts.append((event.step, value.tensor.string_val[0].decode()))

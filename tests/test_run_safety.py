@@ -647,3 +647,35 @@ def test_collect_runs_never_replaces_a_newer_copy_with_an_older_one(tmp_path):
         in older.stdout
     )
     assert digests(kept) == before
+
+
+@pytest.mark.slow
+def test_a_crafted_checkpoint_is_checked_in_full_before_anything_is_restored(tmp_path, capsys):
+    """Optimiser-state lists too short, a broadcastable optimiser state and a negative global_step used to
+    resume; a resumed run stopped by non-finite parameters named no checkpoint ('last good checkpoint: None')."""
+    import torch
+
+    assert tiny_run(tmp_path, "run", 64 * 2).returncode == 0
+    path = str(tmp_path / "run" / "checkpoints" / "update_000002.pt")
+    good = ppo_continuous_bae.load_checkpoint(path)
+    adam = good["adam"]
+    cases = {
+        "short": ({**good, "adam": {**adam, "exp_avg": adam["exp_avg"][:-1]}}, "adam['exp_avg'] is a list of"),
+        "broadcast": (
+            {**good, "adam": {**adam, "exp_avg_sq": [torch.zeros(()), *adam["exp_avg_sq"][1:]]}},
+            "adam['exp_avg_sq'][0] is torch.float32 (), not torch.float32",
+        ),
+        "negative_step": ({**good, "global_step": -128}, "global_step -128 is not 2 updates of the run's batch"),
+        "rng": ({**good, "rng": {**good["rng"], "torch": good["rng"]["torch"][:10]}}, "rng['torch'] is torch.uint8"),
+    }
+    for name, (state, message) in cases.items():
+        torch.save(state, tmp_path / f"{name}.pt")
+        refused = tiny_run(tmp_path / name, "x", 64 * 3, "--resume", str(tmp_path / f"{name}.pt"))
+        one_line(refused, "the checkpoint's state does not fit this run:", message)
+        assert not os.path.exists(tmp_path / name / "x")
+    # A state that fits but sends the parameters to nan (a negative second moment): the stop names the checkpoint.
+    diverging = {**good, "adam": {**adam, "exp_avg_sq": [-torch.ones_like(t) for t in adam["exp_avg_sq"]]}}
+    torch.save(diverging, tmp_path / "diverging.pt")
+    result = tiny_run(tmp_path / "d", "x", 64 * 3, "--resume", str(tmp_path / "diverging.pt"))
+    assert result.returncode == 1, result.stderr
+    assert result.stderr.strip().endswith(f"stopped, last good checkpoint: {tmp_path / 'diverging.pt'}"), result.stderr
