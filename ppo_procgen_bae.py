@@ -19,6 +19,7 @@ import glob
 import hashlib
 import importlib.util
 import io
+import netrc
 import numbers
 import os
 import platform
@@ -78,12 +79,12 @@ def build_parser():
             ("--num-steps", COUNT, 256, "steps per environment per rollout"),
             ("--num-minibatches", COUNT, 8, "minibatches per epoch"),
             ("--update-epochs", COUNT, 3, "epochs over each rollout"),
-            ("--learning-rate", POSITIVE, 5e-4, "Adam learning rate"),
+            ("--learning-rate", Number(float, "(0, 10]"), 5e-4, "Adam learning rate"),
             ("--anneal-lr", SWITCH, False, "anneal the learning rate linearly to 0"),
             ("--gamma", Number(float, "(0, 1]"), 0.999, "discount factor"),
             ("--gae-lambda", Number(float, "[0, 1]"), 0.95, "lambda of GAE and BAE"),
             ("--norm-adv", SWITCH, True, "normalise advantages per minibatch"),
-            ("--clip-coef", POSITIVE, 0.2, "PPO surrogate clipping"),
+            ("--clip-coef", Number(float, "(0, 10]"), 0.2, "PPO surrogate clipping"),
             ("--clip-vloss", SWITCH, True, "clip the value loss as PPO does"),
             ("--ent-coef", COEFFICIENT, 0.01, "entropy bonus coefficient"),
             ("--vf-coef", COEFFICIENT, 0.5, "value loss coefficient"),
@@ -127,6 +128,8 @@ def parse_args(argv=None):
     args = p.parse_args(argv)
     if args.track and importlib.util.find_spec("wandb") is None:
         p.error("--track needs Weights & Biases, which is not installed: pip install wandb")
+    if args.track and not wandb_can_log():
+        p.error("--track needs a W&B login (wandb login, or WANDB_API_KEY) or offline logging (WANDB_MODE=offline)")
     check_args(p, args, argv)
     rollout_bytes = (args.num_steps + 1) * args.num_envs * 64 * 64 * 3  # the rollout's uint8 images
     if rollout_bytes > os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") // 2:
@@ -626,6 +629,8 @@ class OneLineErrorParser(argparse.ArgumentParser):
     """Bad input: one error line on stderr and exit status 2; a misspelt flag is told the nearest ones."""
 
     def error(self, message):
+        if message.startswith("argument --env-id: invalid choice:"):  # the Procgen games' choice
+            message += "; for a gymnasium or PyBullet environment, use ppo_continuous_bae.py"
         if message.startswith("unrecognized arguments: "):
             typed = next((word.split("=")[0] for word in message.split()[2:] if word.startswith("--")), "")
             flags = [s for a in self._actions for s in a.option_strings]
@@ -659,7 +664,7 @@ SWITCH = argparse.BooleanOptionalAction
 # Every integer flag ends where the machine can still run it, so that no value accepted here overflows later.
 COUNT, NON_NEGATIVE_INT = Number(int, "[1, 1000000]"), Number(int, "[0, 1000000]")
 MANY, THREADS = Number(int, "[1, 4096]"), Number(int, "[1, 1024]")  # environments; torch threads
-TIMESTEPS, POSITIVE = Number(int, "[1, 1000000000000]"), Number(float, "(0, inf)")
+TIMESTEPS, POSITIVE = Number(int, "[1, 1000000000000]"), Number(float, "(0, 1000000]")
 COEFFICIENT = Number(float, "[0, 1000]")  # a loss term's weight
 MAX_BATCH = 2**22  # steps per rollout, num-envs x num-steps
 # Where a run writes and what it records: (flag, type, default, help) as in build_parser
@@ -680,6 +685,15 @@ RUN_FLAGS = [
 # Flags that only some runs use: given to another, they would do nothing, and are refused.
 METHOD_FLAGS = {"bae": ("bae_num_augs", "bae_value_target", "bae_chunk"), "drac": ("drac_coef",)}
 VIDEO_FLAGS = ("video_every", "video_max_steps")
+
+
+def wandb_can_log():
+    """Whether W&B can log without asking: offline or disabled, or a key (environment or ~/.netrc) to log in."""
+    if os.environ.get("WANDB_MODE") in ("offline", "disabled", "dryrun") or os.environ.get("WANDB_API_KEY"):
+        return True
+    with contextlib.suppress(OSError, netrc.NetrcParseError):
+        return netrc.netrc().authenticators("api.wandb.ai") is not None
+    return False
 
 
 def usage_error(message):
@@ -844,6 +858,9 @@ def load_checkpoint(path):
         {"global_step", "rng"} <= saved.keys() and all(isinstance(saved[k], int) for k in ("iteration", "global_step"))
     ):
         raise CheckpointError(f"checkpoint {path} is incomplete (no progress or random state in it)")
+    weights = saved["agent"].values() if isinstance(saved["agent"], dict) else []
+    if not all(torch.isfinite(w).all() for w in weights if isinstance(w, torch.Tensor) and w.is_floating_point()):
+        raise CheckpointError(f"{path} holds non-finite weights (nan or inf): a diverged run's, refused")
     return saved
 
 

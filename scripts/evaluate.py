@@ -15,6 +15,8 @@ floor that a short training run should be read against.
 """
 
 import argparse
+import contextlib
+import io
 import os
 import sys
 
@@ -26,6 +28,12 @@ import ppo_continuous_bae  # noqa: E402
 import ppo_procgen_bae  # noqa: E402
 
 
+def refused(message):
+    """A bad model or flag: its line on stderr; the SystemExit (status 2) to raise."""
+    print(f"evaluate.py: error: {message}", file=sys.stderr)
+    return SystemExit(2)
+
+
 def load_agent(agent, saved, path):
     """agent with the saved parameters; one error line where they do not fit it."""
     try:
@@ -35,12 +43,53 @@ def load_agent(agent, saved, path):
     return agent
 
 
+def checked_arguments(train_args, path):
+    """The training script of a model, its saved arguments put through that script's own checks (each value by
+    its flag's range or choices, the environment id by the script's parser); one error line, before any
+    environment is built, where they fail. A model of an older version may lack arguments added since, but
+    not those its environments are made from."""
+    env_id = train_args.get("env_id")
+    script = ppo_procgen_bae if env_id in ppo_procgen_bae.GAMES else ppo_continuous_bae
+    needed = ["env_id"] + (["num_levels", "start_level", "distribution_mode"] if script is ppo_procgen_bae else [])
+    if missing := [name for name in needed if name not in train_args]:
+        raise refused(f"{path}'s saved arguments have no {', '.join(missing)}")
+
+    def fail(flag, why):
+        return refused(f"{path}'s saved {flag} fails {script.PROG}'s checks: {why}")
+
+    for action in script.build_parser()._actions:
+        value = train_args.get(action.dest)
+        if not action.option_strings or value is None:
+            continue
+        if action.choices is not None and value not in action.choices:
+            raise fail(action.option_strings[0], f"{value!r} is not one of its choices")
+        if isinstance(action.type, ppo_continuous_bae.Number):
+            try:
+                action.type(str(value))
+            except argparse.ArgumentTypeError as e:
+                raise fail(action.option_strings[0], str(e)) from None
+    refusal = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(refusal):
+            script.parse_args(["--env-id", str(env_id)])
+    except SystemExit:
+        reason = refusal.getvalue().strip().split(": error: ", 1)[-1].removesuffix(" (see --help)")
+        raise fail("--env-id", reason) from None
+    return script
+
+
 def evaluate_continuous(train_args, saved, args):
     obs_rms = saved.get("obs_rms")
     if not (isinstance(obs_rms, dict) and {"mean", "var"} <= obs_rms.keys()):
         raise SystemExit(f"evaluate.py: error: {args.model} holds no observation normalisation (obs_rms)")
     ppo_continuous_bae.register_envs()
     env = ppo_continuous_bae.make_env(train_args["env_id"])()
+    for name in ("mean", "var"):
+        if np.shape(obs_rms[name]) != env.observation_space.shape:
+            raise refused(
+                f"{args.model}'s observation {name} has shape {np.shape(obs_rms[name])}, "
+                f"its environment's observations {env.observation_space.shape}"
+            )
     agent = ppo_continuous_bae.Agent(int(np.prod(env.observation_space.shape)), int(np.prod(env.action_space.shape)))
     load_agent(agent, saved, args.model)
     low, high = env.action_space.low, env.action_space.high
@@ -65,6 +114,7 @@ def evaluate_continuous(train_args, saved, args):
     env.close()
     if args.video:  # the first episode again, on an environment that renders
         render_env = ppo_continuous_bae.make_render_env(train_args["env_id"])
+        os.makedirs(os.path.dirname(os.path.abspath(args.video)), exist_ok=True)  # once the model is checked
         episode_return, frames = ppo_continuous_bae.record_episode(render_env, policy, args.video, args.seed)
         render_env.close()
         print(f"video: {args.video} ({frames} frames, return {episode_return:.1f})")
@@ -111,6 +161,7 @@ def evaluate_procgen(train_args, saved, args):
             return (torch.distributions.Categorical(logits=logits).sample() if sample else logits.argmax(-1)).item()
 
         ppo_procgen_bae.make_render_env(train, args.seed)
+        os.makedirs(os.path.dirname(os.path.abspath(args.video)), exist_ok=True)  # once the model is checked
         episode_return, frames = ppo_procgen_bae.record_episode(
             ppo_procgen_bae.ProcgenRenderEnv(train, args.seed), policy, args.video, args.seed
         )
@@ -167,14 +218,14 @@ def main(argv=None):
         train_args = saved["args"]
     except ppo_continuous_bae.CheckpointError as e:
         p.exit(2, f"evaluate.py: error: {e}\n")
+    script = checked_arguments(train_args, args.model)
 
     if args.video and (os.path.isdir(args.video) or args.video.endswith(os.sep)):
         p.exit(2, f"evaluate.py: error: --video {args.video} is a folder: give the video file's path (.mp4)\n")
     if args.video:
         os.environ.setdefault("MUJOCO_GL", "egl")  # headless DeepMind Control frames
-        os.makedirs(os.path.dirname(os.path.abspath(args.video)), exist_ok=True)
     torch.manual_seed(args.seed)
-    evaluate = evaluate_procgen if "distribution_mode" in train_args else evaluate_continuous
+    evaluate = evaluate_procgen if script is ppo_procgen_bae else evaluate_continuous
     for name, returns in evaluate(train_args, saved, args).items():
         actions = "uniformly random" if args.uniform_random else "greedy" if args.greedy else "sampled"
         print(

@@ -611,6 +611,9 @@ def main():
         runs = load_runs(args.runs_dir, args.workers, args.envs, args.until)
     except ValueError as e:  # an event file that does not parse, a run with nothing to draw
         p.exit(2, f"plot.py: error: {e}\n")
+    if len(runs) > 1 and not set.intersection(*(set(by_method) for by_method in runs.values())):
+        has = "; ".join(f"{env}: {', '.join(ordered(by_method))}" for env, by_method in sorted(runs.items()))
+        p.exit(2, f"plot.py: error: the environments have no method in common ({has}): choose them with --envs\n")
     try:
         write_outputs(runs, args)
     except OSError as e:

@@ -186,8 +186,9 @@ done
 checker=python3; [ -x "$code/.venv/bin/python" ] && checker=$code/.venv/bin/python
 [ "$check" = 0 ] || SWEEP_MARKED=$marked SWEEP_RUN_DIR=$run_dir SWEEP_DRY_RUN=$dry_run SWEEP_ROOT=$root "$checker" - "$code" "$script" \
   "${envs[@]}" -- "${methods[@]}" -- --total-timesteps "$total" "${preset_flags[@]}" "${extra[@]}" <<'EOF' || exit 2
-import ast, glob, importlib, os, re, sys
+import ast, glob, importlib, os, re, signal, sys
 
+signal.signal(signal.SIGINT, lambda *_: sys.exit("sweep.sh: interrupted while checking the runs' flags: nothing started"))
 code, script, rest = sys.argv[1], sys.argv[2], sys.argv[3:]
 envs, rest = rest[: rest.index("--")], rest[rest.index("--") + 1 :]
 methods, flags = rest[: rest.index("--")], rest[rest.index("--") + 1 :]

@@ -679,3 +679,71 @@ def test_a_crafted_checkpoint_is_checked_in_full_before_anything_is_restored(tmp
     result = tiny_run(tmp_path / "d", "x", 64 * 3, "--resume", str(tmp_path / "diverging.pt"))
     assert result.returncode == 1, result.stderr
     assert result.stderr.strip().endswith(f"stopped, last good checkpoint: {tmp_path / 'diverging.pt'}"), result.stderr
+
+
+def evaluate_model(model, *flags):
+    command = [sys.executable, os.path.join(ROOT, "scripts", "evaluate.py"), str(model), "--episodes", "1", *flags]
+    return subprocess.run(command, capture_output=True, text=True)
+
+
+@pytest.mark.slow
+def test_bad_models_and_flags_are_one_line_before_anything_is_written(tmp_path):
+    """Each of these used to end in a traceback (or a C++ abort, or 'return 0.00 +- 0.00')."""
+    import torch
+
+    import ppo_procgen_bae
+
+    one_line(tiny_run(tmp_path / "clip", "run", 64, "--clip-coef", "1e300"), "--clip-coef: must be in (0, 10]")
+    assert not os.path.exists(tmp_path / "clip")
+    home = {k: v for k, v in os.environ.items() if not k.startswith("WANDB_")} | {"HOME": str(tmp_path)}
+    command = [sys.executable, SCRIPT, *TINY, "--total-timesteps", "64", "--run-dir", str(tmp_path / "t"), "--track"]
+    tracked = subprocess.run(command, capture_output=True, text=True, env=home)
+    one_line(tracked, "--track needs a W&B login", "WANDB_MODE=offline")
+    assert tiny_run(tmp_path, "run", 64, "--save-model").returncode == 0
+    model = torch.load(tmp_path / "run" / "model.pt", weights_only=False)
+    procgen = {"args": vars(ppo_procgen_bae.parse_args([])), "agent": ppo_procgen_bae.Agent(15).state_dict()}
+    nan_agent = {k: torch.full_like(v, float("nan")) if v.is_floating_point() else v for k, v in model["agent"].items()}
+    cases = {
+        "no_env_id": ({**model, "args": {k: v for k, v in model["args"].items() if k != "env_id"}}, "have no env_id"),
+        "obs_rms": ({**model, "obs_rms": {"mean": [0.0] * 3, "var": [1.0] * 3}}, "observation mean has shape (3,)"),
+        "nan": ({**model, "agent": nan_agent}, "holds non-finite weights"),
+        "no_num_levels": (
+            {**procgen, "args": {k: v for k, v in procgen["args"].items() if k != "num_levels"}},
+            "have no num_levels",
+        ),
+        "unknown_game": ({**procgen, "args": {**procgen["args"], "env_id": "notagame"}}, "--env-id fails"),
+        "procgen_nan": (
+            {**procgen, "agent": {k: v * float("nan") for k, v in procgen["agent"].items()}},
+            "holds non-finite weights",
+        ),
+    }
+    for name, (state, message) in cases.items():
+        torch.save(state, tmp_path / f"{name}.pt")
+        one_line(evaluate_model(tmp_path / f"{name}.pt", "--video", str(tmp_path / "v" / "x.mp4")), message)
+        assert not os.path.exists(tmp_path / "v"), name
+    # A resume from nan weights is refused too.
+    resumed = tiny_run(tmp_path, "run", 128, "--resume", str(tmp_path / "nan.pt"))
+    one_line(resumed, "holds non-finite weights")
+
+
+def test_plot_on_environments_with_no_method_in_common_is_one_line(tmp_path):
+    event_file_with_returns(tmp_path / "runs" / "dm_control-cartpole-three_poles-v0__gae__1", [1.0, 2.0])
+    event_file_with_returns(tmp_path / "runs" / "HalfCheetahBulletEnv-v0__bae__1", [1.0, 2.0])
+    command = [sys.executable, os.path.join(ROOT, "scripts", "plot.py"), str(tmp_path / "runs")]
+    result = subprocess.run([*command, "--out", str(tmp_path / "out")], capture_output=True, text=True)
+    one_line(result, "the environments have no method in common", "HalfCheetahBulletEnv-v0: bae")
+    assert not os.path.exists(tmp_path / "out")
+
+
+def test_ctrl_c_during_the_sweeps_flag_check_is_one_line(tmp_path):
+    start = subprocess.Popen(
+        ["bash", SWEEP, "smoke", "--dry-run", "--run-dir", str(tmp_path)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    time.sleep(1.5)  # the check imports the training script (torch): seconds
+    os.killpg(start.pid, signal.SIGINT)
+    _, stderr = start.communicate(timeout=60)
+    assert start.returncode != 0 and "Traceback" not in stderr and len(stderr.strip().splitlines()) <= 1, stderr

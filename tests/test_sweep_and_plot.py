@@ -896,7 +896,7 @@ def test_results_md_quotes_the_procgen_pairs_claims_table():
         ),
         pytest.param(["paper-dmc", "--seeds", "1", "--", "--bogus"], "unrecognized arguments: --bogus", marks=SLOW),
         pytest.param(
-            ["paper-dmc", "--seeds", "1", "--", "--clip-coef", "-1"], "--clip-coef: must be in (0, inf)", marks=SLOW
+            ["paper-dmc", "--seeds", "1", "--", "--clip-coef", "-1"], "--clip-coef: must be in (0, 10]", marks=SLOW
         ),
         (["paper-dmc", "--methods", "gae,gae", "--seeds", "1"], "is listed twice"),
         (["paper-dmc", "--seeds", "1,1", "--methods", "bae"], "is listed twice"),
