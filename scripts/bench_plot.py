@@ -6,9 +6,9 @@ TensorBoard's EventAccumulator and against an earlier commit's reader, interleav
 
 RUNS_DIR defaults to docs/results/2M; the readers read every run folder under it, at any depth. The
 baselines are REF's scripts/plot.py and scripts/tensorboard_logs.py, taken with `git show` into a temporary
-folder and run with this Python. Prints each round's seconds and the
-medians; the targets are plot.py at least 10x faster than the baseline on docs/results/2M, and the checked
-reader (record checksums) within 10% of the time of --reader-commit's, which read without them.
+folder and run with this Python. Prints each round's seconds and the medians (the readers in CPU seconds,
+plot.py in wall seconds). The targets: plot.py at least 10x faster than the baseline on docs/results/2M, and
+the checked reader (record checksums) within 10% of the time of --reader-commit's, which read without them.
 """
 
 import argparse
@@ -64,12 +64,13 @@ def accumulator_read(run_path):
 
 
 def reading_seconds(runs_dir, reader):
-    """Seconds to read every run folder (a folder holding event files) at any depth under runs_dir."""
+    """CPU seconds of this process to read every run folder (a folder holding event files) at any depth under
+    runs_dir: the readers are single-threaded, and CPU time counts their work alone on a shared machine."""
     runs = sorted(folder for folder, _, files in os.walk(runs_dir) if any("tfevents" in name for name in files))
-    start = time.perf_counter()
+    start = time.process_time()
     for run in runs:
         reader(run)
-    return time.perf_counter() - start
+    return time.process_time() - start
 
 
 def report(name, rounds):
