@@ -609,7 +609,14 @@ def video_policy(agent, envs, seed, iteration):
 
 
 class OneLineErrorParser(argparse.ArgumentParser):
-    """Bad input: one error line on stderr and exit status 2; a misspelt flag is told the nearest ones."""
+    """Bad input: one error line on stderr and exit status 2; a misspelt or shortened flag is told the nearest
+    ones (no abbreviations); every negative number, 1e-3's form included, is read as a value."""
+
+    NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, allow_abbrev=False, **kwargs)
+        self._negative_number_matcher = self.NEGATIVE_NUMBER  # argparse's own misses exponents
 
     def error(self, message):
         if message.startswith("argument --env-id: invalid choice:"):  # the Procgen games' choice

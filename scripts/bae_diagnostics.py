@@ -19,7 +19,6 @@ labelled diag (<env>__<method>-diag__<seed>, --label diag, as bae-diag) logs the
 default: its distance stands for that method's, whose returns the comparison holds.
 """
 
-import argparse
 import csv
 import os
 import sys
@@ -139,7 +138,7 @@ def read_comparison(path):
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = plot.FlagParser(description=__doc__.splitlines()[0])
     p.add_argument("runs", nargs="+", help="run folders of --method bae runs (and gae runs, at distance 0)")
     p.add_argument("--csv", help="also write the table to this file")
     p.add_argument("--figure", help="also draw final return against advantage distance to this PNG")

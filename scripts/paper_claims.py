@@ -55,7 +55,7 @@ import numpy as np
 from scipy import optimize, stats
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from plot import bootstrap, iqm, method_label, probability_of_improvement, write_csv  # noqa: E402
+from plot import FlagParser, bootstrap, iqm, method_label, probability_of_improvement, write_csv  # noqa: E402
 
 CHEETAH, MINITAUR = "HalfCheetahBulletEnv-v0", "MinitaurBulletEnv-v0"
 QUADRUPED, CARTPOLE = "dm_control-quadruped-run-v0", "dm_control-cartpole-three_poles-v0"
@@ -311,7 +311,7 @@ def seed_set(text):
 
 
 def main():
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = FlagParser(description=__doc__.splitlines()[0])
     p.add_argument("results_dir", help="folder with scripts/plot.py's seeds.csv; claims.md and claims.csv go there")
     p.add_argument("--margin", type=float, default=10.0, help="the smallest difference that counts, in %% of Y's IQM")
     p.add_argument(

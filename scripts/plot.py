@@ -27,6 +27,7 @@ Both tables read one pipeline, method_statistics.
 
 import argparse
 import csv
+import difflib
 import functools
 import os
 import sys
@@ -566,8 +567,24 @@ def save_grid(runs, panels, bins, out):
     plt.close(fig)
 
 
+class FlagParser(argparse.ArgumentParser):
+    """The tables' and figures' parser: no abbreviated flags; a misspelt or shortened one is told the nearest."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, allow_abbrev=False, **kwargs)
+
+    def error(self, message):
+        typed = next((w.split("=")[0] for w in message.split()[2:] if w.startswith("--")), "")
+        if message.startswith("unrecognized arguments: ") and typed:
+            close = difflib.get_close_matches(
+                typed, [s for a in self._actions for s in a.option_strings], n=3, cutoff=0.7
+            )
+            message += f"; did you mean {' or '.join(close)}?" if close else ""
+        super().error(message)
+
+
 def main():
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = FlagParser(description=__doc__.splitlines()[0])
     p.add_argument("runs_dir", help="folder of run folders (a sweep's --run-dir)")
     p.add_argument("--out", required=True, help="folder for the PNGs and the tables")
     p.add_argument(

@@ -16,7 +16,6 @@ and the gap of the means in standard errors of that gap (ours' and the published
 published mean +- std and the published runs' own values.
 """
 
-import argparse
 import csv
 import os
 import sys
@@ -174,7 +173,7 @@ def figure(runs, published, path):
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = plot.FlagParser(description=__doc__.splitlines()[0])
     p.add_argument("runs", nargs="+", help="Procgen run folders, named <env>__<method>__<seed>")
     p.add_argument("--published", default=PUBLISHED, help="the published curve's table")
     p.add_argument("--csv", help="also write the table to this file")
