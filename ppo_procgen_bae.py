@@ -25,6 +25,7 @@ import os
 import platform
 import random
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -995,6 +996,9 @@ def run_folder(args):
             usage_error(str(e))
         if checkpoint is not None:
             checkpoint["resumed_from"] = path  # the run's last good checkpoint until it writes one
+        else:  # --resume auto starts what it cannot resume (Slurm's requeue relies on it): said, never silent
+            which = f"of run {name} " if name else ""
+            print(f"--resume auto: no checkpoint {which}under {args.run_dir}: starting it fresh")
     own_folder = None  # the run folder the checkpoint is in
     if checkpoint is not None and os.path.basename(os.path.dirname(os.path.abspath(path))) == "checkpoints":
         own_folder = os.path.dirname(os.path.dirname(os.path.abspath(path)))
@@ -1203,6 +1207,12 @@ def catch_stop_signals():
     return caught, {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
 
 
+def shown(path):
+    """path as a command line shows it: relative to the working folder where inside it, else absolute."""
+    relative = os.path.relpath(os.path.abspath(path))
+    return relative if not relative.startswith("..") else os.path.abspath(path)
+
+
 class RunOutputs:
     """What a run writes (logs, W&B, videos, checkpoints, model) and when a stop signal ends it."""
 
@@ -1216,7 +1226,7 @@ class RunOutputs:
             run_id = hashlib.sha1(os.path.abspath(path).encode()).hexdigest()[:16]  # the same on --resume
             where = {"project": args.wandb_project_name, "entity": args.wandb_entity, "name": args.run_name}
             how = {"resume": "allow", "config": vars(args), "sync_tensorboard": True, "save_code": True}
-            self.tracking = wandb.init(**where, id=run_id, **how)
+            self.tracking = wandb.init(**where, id=run_id, dir=path, **how)  # its files in the run's folder
         start = checkpoint["global_step"] + 1 if checkpoint else None  # a resume drops what was logged after it
         self.writer = SummaryWriter(path, purge_step=start)
         if checkpoint is None:
@@ -1264,7 +1274,11 @@ class RunOutputs:
         """After the run: the final model (--save-model, unless stopped), where the logs are, the exit status."""
         if self.args.save_model and not self.stop_signal:
             save_atomically(model, os.path.join(self.path, "model.pt"))
-        print(f"TensorBoard logs: {self.path} (to view them: tensorboard --logdir {self.path})")
+        tensorboard = os.path.join(sys.prefix, "bin", "tensorboard")  # the one installed with this Python
+        tensorboard = (
+            shown(tensorboard) if os.path.exists(tensorboard) else shutil.which("tensorboard") or "tensorboard"
+        )
+        print(f"TensorBoard logs: {shown(self.path)} (to view them: {tensorboard} --logdir {shown(self.path)})")
         if self.stop_signal:
             sys.exit(128 + self.stop_signal[0])
 

@@ -363,6 +363,11 @@ for i in "${!commands[@]}"; do
   run_one "$name" "${commands[$i]}" &
 done
 while [ "$(jobs -rp | wc -l)" -gt 0 ]; do wait || true; done  # a trapped signal ends wait early
+shown() { case "$1" in "$PWD"/*) echo "${1#"$PWD"/}" ;; *) echo "$1" ;; esac; }  # as typed from here
+tensorboard=tensorboard; [[ "$python" == */* ]] && [ -x "$(dirname "$python")/tensorboard" ] \
+  && tensorboard=$(shown "$(dirname "$python")/tensorboard")
+echo "figures and tables: $(shown "$python") $(shown "$root/scripts/plot.py") $(shown "$run_dir") --out $(shown "$run_dir")/figures"
+echo "curves: $tensorboard --logdir $(shown "$run_dir")"
 failed=0; elsewhere=0
 for name in "${started[@]}"; do
   if [ -e "$run_dir/logs/$name.failed" ]; then failed=$((failed + 1))

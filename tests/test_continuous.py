@@ -186,7 +186,7 @@ def test_rollout_actor_samples_the_agents_gaussian():
 
 @pytest.mark.slow
 def test_track_writes_an_offline_wandb_run_with_the_logs_config_and_videos(tmp_path):
-    env = {**os.environ, "WANDB_MODE": "offline", "WANDB_DIR": str(tmp_path), "WANDB_SILENT": "true"}
+    env = {**os.environ, "WANDB_MODE": "offline", "WANDB_SILENT": "true"}
     result = subprocess.run(
         [
             sys.executable,
@@ -210,7 +210,8 @@ def test_track_writes_an_offline_wandb_run_with_the_logs_config_and_videos(tmp_p
         timeout=300,
     )
     assert result.returncode == 0, result.stderr
-    [run] = glob.glob(str(tmp_path / "wandb" / "offline-run-*"))
+    [run] = glob.glob(str(tmp_path / "runs" / "run" / "wandb" / "offline-run-*"))  # in the run's folder
+    assert not os.path.exists(tmp_path / "wandb")  # not in the working folder
     [events] = glob.glob(os.path.join(run, "files", "**", "events.out.tfevents.*"), recursive=True)
     assert [step for step, _ in read_scalars(os.path.dirname(events))["losses/value_loss"]] == [64, 128]
     [record] = glob.glob(os.path.join(run, "run-*.wandb"))
