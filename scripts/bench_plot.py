@@ -125,8 +125,14 @@ def main():
     second = statistics.median(times["reading: tensorboard_logs"])
     if not args.no_accumulator:
         print(f"reader speed-up: {statistics.median(times['reading: EventAccumulator']) / second:.1f}x")
-    unchecked_median = statistics.median(times[f"reading: tensorboard_logs at {args.reader_commit}"])
-    print(f"checked reader's time over {args.reader_commit}'s: {second / unchecked_median:.3f}")
+    ratios = [
+        c / u
+        for c, u in zip(times["reading: tensorboard_logs"], times[f"reading: tensorboard_logs at {args.reader_commit}"])
+    ]
+    print(
+        f"checked reader's time over {args.reader_commit}'s, round by round: median {statistics.median(ratios):.3f} "
+        f"({', '.join(f'{r:.3f}' for r in ratios)})"
+    )
     if not args.reading_only:
         old, new = (statistics.median(times[k]) for k in list(times)[2:])
         print(f"plot.py speed-up: {old / new:.1f}x")

@@ -195,10 +195,41 @@ def binned(steps, values, edges):
     return out
 
 
+def evaluation_curve(runs):
+    """(steps, [seeds, steps] mean return per evaluation) of runs' test episodes, logged at each evaluation's
+    step: one point per evaluation, no bins (nan where a seed has none at a step)."""
+    steps = np.unique(np.concatenate([s for s, _ in runs]))
+    means = np.full((len(runs), len(steps)), np.nan)
+    for row, (s, v) in zip(means, runs):
+        index = np.searchsorted(steps, s)
+        row[:] = np.bincount(index, v, len(steps)) / np.maximum(np.bincount(index, minlength=len(steps)), 1)
+        row[np.bincount(index, minlength=len(steps)) == 0] = np.nan
+    return steps, means
+
+
 def draw(ax, by_method, tag, label, bins):
+    """The curves of tag, one per method, on ax; what the title should add about them."""
     seeds_data = [d[tag] for seeds in by_method.values() for d in seeds.values() if tag in d]
     if not seeds_data:
-        return False
+        return ""
+    if tag == METRICS["test_return"][0]:  # played every few updates: drawn at those steps, not binned
+        for method in ordered(by_method):
+            runs = [d[tag] for d in by_method[method].values() if tag in d]
+            if not runs:
+                continue
+            steps, means = evaluation_curve(runs)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                mean, std = np.nanmean(means, 0), np.nanstd(means, 0)
+            c = colour(method, by_method)
+            ax.plot(steps, mean, "o-", ms=2.5, lw=1, color=c, label=f"{method_label(method)} ({len(runs)})")
+            ax.fill_between(steps, mean - std, mean + std, color=c, alpha=0.2)
+        ax.set_xlabel("environment steps")
+        ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+        every = int(np.median(np.diff(steps))) if len(steps) > 1 else 0
+        return f" (dots: the test levels, played every {every:,} steps)" if every else ""
     last = max(steps.max() for steps, _ in seeds_data)
     edges = np.linspace(0, last, bins + 1)
     centres = (edges[:-1] + edges[1:]) / 2
@@ -216,7 +247,7 @@ def draw(ax, by_method, tag, label, bins):
     ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
     ax.set_ylabel(label)
     ax.grid(alpha=0.3)
-    return True
+    return ""
 
 
 def seed_scores(by_method, tag, fraction):
@@ -545,19 +576,19 @@ def grid_figure(runs, panels, bins):
     for row, env in zip(fig.subfigures(len(envs), 1, squeeze=False)[:, 0], envs):
         axes = row.subplots(1, len(row_keys[env]), squeeze=False)[0]
         for ax, key in zip(axes, row_keys[env]):
-            draw(ax, runs[env], *METRICS[key], bins)
-            ax.set_title(f"{env}: {METRICS[key][1]}", fontsize=9)
-        axes[0].legend(fontsize=7, title=BANDS, title_fontsize=7)
+            note = draw(ax, runs[env], *METRICS[key], bins)
+            ax.set_title(f"{env}: {METRICS[key][1]}{note}", fontsize=9 if not note else 7)
+        handles, labels = axes[0].get_legend_handles_labels()  # beside the row's panels, never over a curve
+        row.legend(handles, labels, loc="outside right upper", fontsize=7, title=BANDS, title_fontsize=7)
     return fig
 
 
 def save_panel(by_method, env, key, bins, out):
     fig, ax = plt.subplots(figsize=(5, 3.5))
-    draw(ax, by_method, *METRICS[key], bins)
-    ax.set_title(env)
-    ax.legend(fontsize=7, title=BANDS, title_fontsize=7)
-    fig.tight_layout()
-    fig.savefig(os.path.join(out, f"{env}__{key}.png"), dpi=100)
+    note = draw(ax, by_method, *METRICS[key], bins)
+    ax.set_title(f"{env}{note}", fontsize=None if not note else 9)
+    ax.legend(fontsize=7, title=BANDS, title_fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1))
+    fig.savefig(os.path.join(out, f"{env}__{key}.png"), dpi=100, bbox_inches="tight")
     plt.close(fig)
 
 

@@ -189,3 +189,43 @@ def test_platforms_lists_each_start_of_each_run_and_says_where_none_was_logged(t
     ]
     refused = subprocess.run([sys.executable, script, str(tmp_path / "nowhere")], capture_output=True, text=True)
     assert refused.returncode == 2 and refused.stderr.strip().endswith("is not a folder")
+
+
+def test_the_figures_legends_stand_beside_the_curves_and_the_test_return_is_drawn_at_its_evaluations():
+    """all.png's legends covered Quadruped Run's curves; the test return, played every few updates, was a
+    binned staircase."""
+    rng = np.random.default_rng(0)
+    evaluations = np.arange(4, 41, 4) * 1000.0  # the test levels played every 4 updates of 1,000 steps
+    runs = {
+        "starpilot": {
+            method: {
+                seed: {
+                    "charts/episodic_return": (np.arange(1, 41) * 1000.0, rng.random(40)),
+                    "charts/test_episodic_return": (np.repeat(evaluations, 3), rng.random(30)),
+                    "losses/value_loss": (np.arange(1, 41) * 1000.0, rng.random(40)),
+                }
+                for seed in (1, 2)
+            }
+            for method in ("gae", "bae")
+        }
+    }
+    panels = {("starpilot", key) for key in ("train_return", "test_return", "value_loss")}
+    fig = plot.grid_figure(runs, panels, bins=10)
+    assert all(ax.get_legend() is None for ax in fig.get_axes())  # no legend inside a panel
+    [row] = fig.subfigs
+    assert len(row.legends) == 1 and [t.get_text() for t in row.legends[0].get_texts()] == [
+        "GAE-PPO (2)",
+        "BAE-PPO (2)",
+    ]
+    test_panel = next(ax for ax in fig.get_axes() if "test return" in ax.get_title())
+    assert "played every 4,000 steps" in test_panel.get_title()
+    drawn = [line.get_xdata() for line in test_panel.get_lines()]
+    assert all(list(x) == list(evaluations) for x in drawn) and len(drawn) == 2  # one point per evaluation
+    plot.plt.close(fig)
+    steps, means = plot.evaluation_curve([(np.array([4.0, 4.0, 8.0]), np.array([1.0, 3.0, 5.0]))])
+    assert list(steps) == [4.0, 8.0] and means.tolist() == [[2.0, 5.0]]
+
+
+def test_the_readme_stays_under_its_word_budget():
+    words = len(open(os.path.join(ROOT, "README.md")).read().split())
+    assert words < 2200, f"README.md has {words} words"
