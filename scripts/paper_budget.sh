@@ -21,7 +21,8 @@
 #  13  Procgen starpilot, gae and bae, seed pairs 1-5 to 999,424 steps (61 updates) on --code, each run in the
 #      machine's fastest precision (the script's default), a checkpoint after every update; the two lanes
 #      take the two runs of a seed side by side
-#  14  as block 13 for seed pairs 6-10, then Procgen miner, gae and bae, seed 1 (a learning check)
+#  14  as block 13 for seed pairs 6-10, then Procgen miner, gae and bae, seed 1 (a learning check); in blocks
+#      13-14 a pair whose GAE run started in float32 is continued in float32 (--no-bf16) on any machine
 # bae-authors is --method bae --bae-value-target original --aug-low 0.6 --aug-high 1.2. The variants of
 # blocks 9-10 span how far BAE moves the advantages from GAE's (charts/bae_advantage_distance):
 # bae-m4 --bae-num-augs 4; bae-wide --aug-low 0.2 --aug-high 1.8 (scaling with mean 1); bae-noise
@@ -82,9 +83,14 @@ keep_round() {  # block 11: wait until each of its runs has reached $1 steps, th
   done
 }
 
-pairs() {  # blocks 13-14: GAE and BAE of env $1, seeds $2, to 999,424 steps on --code, side by side
-  "$sweep" paper-procgen --envs "$1" --methods gae,bae --seeds "$2" --code "$code" \
-    --total-timesteps 1000000 "${common[@]}" -- --save-model --checkpoint-every 1
+pairs() {  # blocks 13-14: GAE and BAE of env $1, seeds $2 to $3, to 999,424 steps on --code, side by side; a pair
+  # whose GAE run started in float32 (its log's first precision line) stays in float32 on any machine
+  local seed pin
+  for seed in $(seq "$2" "$3"); do
+    pin=(); grep -m1 -s '^precision:' "$run_dir/logs/$1__gae__$seed.log" | grep -q float32 && pin=(--no-bf16)
+    "$sweep" paper-procgen --envs "$1" --methods gae,bae --seeds "$seed-$seed" --code "$code" \
+      --total-timesteps 1000000 "${common[@]}" -- --save-model --checkpoint-every 1 "${pin[@]}"
+  done
 }
 
 lane() {  # every block in order, one run at a time
@@ -112,9 +118,9 @@ lane() {  # every block in order, one run at a time
           done ;;
       12) "$sweep" "${cartpole[@]}" --methods bae --seeds 1 --label diag "${frozen[@]}" -- --save-model
           "$sweep" "${cheetah[@]}" --methods bae --seeds 1 --label diag "${frozen[@]}" -- --save-model ;;
-      13) pairs starpilot 1-5 ;;
-      14) pairs starpilot 6-10
-          pairs miner 1 ;;
+      13) pairs starpilot 1 5 ;;
+      14) pairs starpilot 6 10
+          pairs miner 1 1 ;;
     esac
   done
 }

@@ -625,6 +625,29 @@ def test_paper_budget_blocks_run_in_order_on_the_frozen_code_and_unknown_blocks_
     assert refused.returncode == 2 and "unknown block '14'" in refused.stderr and not empty.exists()
 
 
+def test_paper_budget_block_14_runs_pairs_6_to_10_then_miner_and_keeps_a_float32_pair_in_float32(tmp_path):
+    frozen = tmp_path / "frozen"
+    frozen.mkdir()
+    for script in ("ppo_continuous_bae.py", "ppo_procgen_bae.py"):
+        (frozen / script).write_text(METHODS_LINE)
+    (tmp_path / "runs" / "logs").mkdir(parents=True)
+    (tmp_path / "runs" / "logs" / "starpilot__gae__7.log").write_text("precision: float32 (cpu, native bf16: False)\n")
+    script = os.path.join(ROOT, "scripts", "paper_budget.sh")
+    result = subprocess.run(
+        ["bash", script, "--dry-run", "--no-check", "--code", str(frozen), str(tmp_path / "runs"), "14"],
+        capture_output=True,
+        text=True,
+    )
+    assert result.returncode == 0, result.stderr
+    lines = result.stdout.strip().splitlines()
+    names = [line.split("--run-name ")[1].split()[0] for line in lines]
+    pairs = [f"starpilot__{m}__{seed}" for seed in range(6, 11) for m in ("gae", "bae")]
+    assert names == [*pairs, "miner__gae__1", "miner__bae__1"]
+    pinned = [name for name, line in zip(names, lines) if "--no-bf16" in line.split()]
+    assert pinned == ["starpilot__gae__7", "starpilot__bae__7"]  # the pair whose GAE run began in float32
+    assert all("--save-model --checkpoint-every 1" in line and "--total-timesteps 1000000" in line for line in lines)
+
+
 def test_paper_budget_lanes_run_every_run_once_two_at_a_time_without_waiting_at_a_block_end(tmp_path):
     # A stand-in for python that logs its run's start and end around a 2 s sleep (long beside a loaded machine's
     # process starts).
