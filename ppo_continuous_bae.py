@@ -8,7 +8,6 @@ epoch_batch (RAD's and DrAC's augmented batch) and ppo_loss (DrAC's regulariser)
 """
 
 import argparse
-import atexit
 import contextlib
 import difflib
 import errno
@@ -688,7 +687,13 @@ def wandb_can_log():
 
 
 def usage_error(message):
-    """Bad input found after parsing (an unknown environment, a checkpoint): the parser's error line."""
+    """Bad input found after parsing (an unknown environment, a checkpoint): the parser's error line. A run
+    folder this run made and has not logged into yet is removed first: a refused run leaves nothing."""
+    for path in list(UNLOGGED_RUN_FOLDERS):
+        UNLOGGED_RUN_FOLDERS.discard(path)
+        with contextlib.suppress(OSError):
+            os.rmdir(path)  # only where still empty
+        unlock_run_folder(path)
     OneLineErrorParser(prog=PROG).error(message)
 
 
@@ -900,6 +905,7 @@ def find_checkpoint(args):
 
 
 RUN_LOCKS = {}  # run folder: the descriptor by which this process holds the folder's lock while its run lasts
+UNLOGGED_RUN_FOLDERS = set()  # the run folder this process made, until its run logs into it
 SYSTEM_FOLDERS = ("/dev", "/proc", "/sys")
 
 
@@ -1006,8 +1012,8 @@ def run_folder(args):
                 os.rmdir(run_path)
         unlock_run_folder(run_path)
         raise
-    if new:  # a run refused before it logs anything (its state, its environments) leaves no folder either
-        atexit.register(lambda: os.path.isdir(run_path) and not os.listdir(run_path) and os.rmdir(run_path))
+    if new:  # until the run logs, a refusal (its state, its environments: usage_error) removes it again
+        UNLOGGED_RUN_FOLDERS.add(run_path)
     return checkpoint, run_path
 
 
@@ -1207,9 +1213,12 @@ class RunOutputs:
             run_id = hashlib.sha1(os.path.abspath(path).encode()).hexdigest()[:16]  # the same on --resume
             where = {"project": args.wandb_project_name, "entity": args.wandb_entity, "name": args.run_name}
             how = {"resume": "allow", "config": vars(args), "sync_tensorboard": True, "save_code": True}
-            self.tracking = wandb.init(**where, id=run_id, dir=path, **how)  # its files in the run's folder
+            # W&B's files beside the run folders (<run-dir>/wandb), not in the working folder; not inside the run
+            # folder, whose event files W&B watches: it would sync its own copies again and again
+            self.tracking = wandb.init(**where, id=run_id, dir=args.run_dir, **how)
         start = checkpoint["global_step"] + 1 if checkpoint else None  # a resume drops what was logged after it
         self.writer = SummaryWriter(path, purge_step=start)
+        UNLOGGED_RUN_FOLDERS.discard(path)
         if checkpoint is None:
             table = "\n".join(f"|{k}|{v}|" for k, v in sorted(vars(args).items()))
             self.writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + table)

@@ -428,7 +428,7 @@ def test_evaluate_script_reports_mean_and_std(tmp_path):
     assert line.startswith("dm_control/cartpole-three_poles-v0: return ") and "over 2 episodes" in line
     mean = float(line.split("return ")[1].split(" +-")[0])
     assert mean == pytest.approx(np.mean(greedy_returns(os.path.join(tmp_path, "run", "model.pt"), 2)), abs=0.01)
-    # --uniform-random ignores the weights: a model with NaN weights gives the same line.
+    # --uniform-random ignores the weights, but a model with NaN weights is refused on load all the same.
     saved = ppo_procgen_bae.load_checkpoint(os.path.join(tmp_path, "run", "model.pt"))
     saved["agent"] = {k: torch.full_like(v, float("nan")) for k, v in saved["agent"].items()}
     torch.save(saved, tmp_path / "nan.pt")
@@ -448,8 +448,8 @@ def test_evaluate_script_reports_mean_and_std(tmp_path):
         for path in (os.path.join(tmp_path, "run", "model.pt"), tmp_path / "nan.pt")
     ]
     assert uniform[0].returncode == 0, uniform[0].stderr
-    assert uniform[0].stdout == uniform[1].stdout and "(uniformly random actions)" in uniform[0].stdout
-    assert "nan" not in uniform[0].stdout
+    assert "(uniformly random actions)" in uniform[0].stdout and "nan" not in uniform[0].stdout
+    assert uniform[1].returncode == 2 and "holds non-finite weights" in uniform[1].stderr
     bad = subprocess.run(
         [sys.executable, os.path.join(ROOT, "scripts", "evaluate.py"), str(tmp_path / "nope.pt")],
         capture_output=True,

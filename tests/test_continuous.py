@@ -210,7 +210,7 @@ def test_track_writes_an_offline_wandb_run_with_the_logs_config_and_videos(tmp_p
         timeout=300,
     )
     assert result.returncode == 0, result.stderr
-    [run] = glob.glob(str(tmp_path / "runs" / "run" / "wandb" / "offline-run-*"))  # in the run's folder
+    [run] = glob.glob(str(tmp_path / "runs" / "wandb" / "offline-run-*"))  # beside the run folders
     assert not os.path.exists(tmp_path / "wandb")  # not in the working folder
     [events] = glob.glob(os.path.join(run, "files", "**", "events.out.tfevents.*"), recursive=True)
     assert [step for step, _ in read_scalars(os.path.dirname(events))["losses/value_loss"]] == [64, 128]

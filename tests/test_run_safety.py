@@ -13,6 +13,7 @@ import sys
 import time
 import zipfile
 
+import numpy as np
 import pytest
 
 import ppo_continuous_bae
@@ -131,7 +132,8 @@ def test_a_checkpoint_shaped_file_with_missing_or_misshaped_state_is_one_line(tm
     evaluate = [sys.executable, os.path.join(ROOT, "scripts", "evaluate.py")]
     for name in ("empty_agent", "wrong_shapes"):
         model = tmp_path / f"{name}_model.pt"
-        torch.save({"args": good["args"], "agent": cases[name][0]["agent"], "obs_rms": {"mean": 0, "var": 1}}, model)
+        statistics = {"mean": np.zeros(11), "var": np.ones(11)}  # Cartpole Three Poles' observations
+        torch.save({"args": good["args"], "agent": cases[name][0]["agent"], "obs_rms": statistics}, model)
         result = subprocess.run([*evaluate, str(model), "--episodes", "1"], capture_output=True, text=True)
         assert result.returncode == 1 and result.stderr.strip().splitlines() == [
             f"evaluate.py: error: {model}'s agent does not fit its environment (RuntimeError)"
@@ -169,8 +171,9 @@ def test_a_budget_that_is_no_whole_number_of_rollouts_says_how_many_steps_run(tm
     assert (
         result.returncode == 0 and "--total-timesteps 138 is not a whole number of rollouts: 128 steps" in result.stdout
     )
-    assert result.stdout.splitlines()[-1] == (  # what a CleanRL user pastes
-        f"TensorBoard logs: {tmp_path / 'run'} (to view them: tensorboard --logdir {tmp_path / 'run'})"
+    tensorboard = ppo_continuous_bae.shown(os.path.join(sys.prefix, "bin", "tensorboard"))  # runs as printed
+    assert result.stdout.splitlines()[-1] == (
+        f"TensorBoard logs: {tmp_path / 'run'} (to view them: {tensorboard} --logdir {tmp_path / 'run'})"
     )
 
 
@@ -295,8 +298,13 @@ def test_plot_refuses_an_unreadable_event_file_and_out_of_range_options_in_one_l
     run = tmp_path / "runs" / "env__gae__1"
     run.mkdir(parents=True)
     event_file = run / "events.out.tfevents.1.host"
-    record = b"\x0a\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00" + b"\xff" * 10 + b"\x00" * 4  # 10 bytes, not an Event
-    event_file.write_bytes(record)
+    from crc32c import crc32c
+
+    from tensorboard_logs import masked_crc
+
+    length, data = struct.pack("<Q", 10), b"\xff" * 10  # a record whose checksums hold, but not an Event
+    checksum = lambda b: struct.pack("<I", masked_crc(crc32c(b)))  # noqa: E731
+    event_file.write_bytes(length + checksum(length) + data + checksum(data))
     (tmp_path / "a_file").write_text("")
     cases = [
         ([], "is not a readable TensorBoard event file"),
@@ -528,16 +536,17 @@ def test_one_run_at_a_time_writes_a_run_folder(tmp_path):
     [refusal] = [err for code, err in results if code == 2]
     assert len(refusal.strip().splitlines()) == 1 and ("is in use" in refusal or "holds a run's files" in refusal)
     assert len(glob.glob(str(tmp_path / "run" / "events.out.tfevents.*"))) == 1
-    before = digests(tmp_path / "run")
-    holder = os.open(tmp_path / "run", os.O_RDONLY)
+    assert tiny_run(tmp_path, "held", 64 * 2).returncode == 0
+    before = digests(tmp_path / "held")
+    holder = os.open(tmp_path / "held", os.O_RDONLY)
     fcntl.flock(holder, fcntl.LOCK_EX)
     try:
-        held = tiny_run(tmp_path, "run", 64 * 3, "--resume", "auto")
+        held = tiny_run(tmp_path, "held", 64 * 3, "--resume", "auto")
     finally:
         os.close(holder)
-    one_line(held, f"{tmp_path / 'run'} is in use: another run holds its lock")
-    assert digests(tmp_path / "run") == before
-    assert tiny_run(tmp_path, "run", 64 * 3, "--resume", "auto").returncode == 0  # the lock went with its holder
+    one_line(held, f"{tmp_path / 'held'} is in use: another run holds its lock")
+    assert digests(tmp_path / "held") == before
+    assert tiny_run(tmp_path, "held", 64 * 3, "--resume", "auto").returncode == 0  # the lock went with its holder
 
 
 @pytest.mark.slow

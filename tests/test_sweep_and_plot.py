@@ -279,11 +279,12 @@ def test_comparison_tables_per_seed_per_environment_and_aggregated(tmp_path):
 
 def test_a_seed_with_no_episodes_yet_keeps_every_seed_row_labelled_right(tmp_path):
     write_synthetic_runs(tmp_path / "runs")
-    # A live sweep: GAE seed 2 on envB has logged losses but no episode yet.
+    # GAE seed 2 on envB has logged its updates' losses but no episode (runs of one length: plot.py refuses
+    # others, test_run_safety.py).
     for event_file in (tmp_path / "runs" / "envB__gae__2").iterdir():
         event_file.unlink()
     writer = SummaryWriter(str(tmp_path / "runs" / "envB__gae__2"))
-    writer.add_scalar("losses/value_loss", 1.0, 500)
+    writer.add_scalar("losses/value_loss", 1.0, 2000)
     writer.close()
     out = tmp_path / "out"
     run_plot(str(tmp_path / "runs"), str(out), 100)
@@ -328,7 +329,8 @@ def test_grid_rows_hold_only_the_panels_each_environment_has(tmp_path):
     rows = plot.grid_figure(runs, panels, bins=5).subfigs
     titles = [[ax.get_title() for ax in row.axes] for row in rows]
     assert titles == [
-        ["envA: train return", "envA: test return", "envA: policy loss", "envA: value loss"],
+        ["envA: train return", "envA: test return (dots: the test levels, played every 200 steps)"]
+        + ["envA: policy loss", "envA: value loss"],
         ["envB: train return", "envB: policy loss", "envB: value loss"],
     ]
     assert all(ax.axison and ax.lines for row in rows for ax in row.axes)
@@ -588,7 +590,7 @@ def test_paper_budget_blocks_run_in_order_on_the_frozen_code_and_unknown_blocks_
             .stdout.strip()
             .splitlines()
         )
-        == 162
+        == 174  # blocks 1-14
     )
     (frozen / "ppo_procgen_bae.py").write_text(METHODS_LINE)
     block_11 = subprocess.run(
@@ -762,11 +764,23 @@ def test_two_sweeps_on_one_run_folder_run_each_run_once(tmp_path):
     assert third.stdout.count("(finished)") == 4 and "all 4 runs of smoke finished" in third.stdout
 
 
+def write_event_file(path, last_step):
+    """A real event file at path (its records checksummed, as collect_runs.sh reads them) logging updates to
+    last_step."""
+    folder = path.parent / f".writer-{path.name}"
+    writer = SummaryWriter(str(folder))
+    writer.add_scalar("losses/value_loss", 0.5, last_step)
+    writer.close()
+    [written] = os.listdir(folder)
+    os.replace(folder / written, path)
+    folder.rmdir()
+
+
 def test_collect_runs_copies_the_event_files_and_logs_of_finished_runs_only(tmp_path):
     run_dir, dest = tmp_path / "runs", tmp_path / "dest"
     for name, finished in (("env__gae__1", True), ("env__bae__1", False)):
         (run_dir / name / "checkpoints").mkdir(parents=True)
-        (run_dir / name / "events.out.tfevents.1.host").write_text(f"events of {name}")
+        write_event_file(run_dir / name / "events.out.tfevents.1.host", 1000)
         (run_dir / name / "checkpoints" / "latest.pt").write_text("checkpoint")
         (run_dir / name / "model.pt").write_text("final model")
         (run_dir / "logs").mkdir(exist_ok=True)
@@ -793,7 +807,7 @@ def test_collect_runs_keeps_the_newest_checkpoint_of_unfinished_runs_and_restore
     (run_dir / "logs").mkdir(parents=True)
     for name, updates in (("env__gae__1", (9, 10)), ("env__bae__1", (99, 100))):
         (run_dir / name / "checkpoints").mkdir(parents=True)
-        (run_dir / name / "events.out.tfevents.1.host").write_text(f"events of {name}")
+        write_event_file(run_dir / name / "events.out.tfevents.1.host", 1000)
         (run_dir / "logs" / f"{name}.log").write_text(f"stdout of {name}")
         for update in updates:
             (run_dir / name / "checkpoints" / f"update_{update:06d}.pt").write_text(f"update {update}")
