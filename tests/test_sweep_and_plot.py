@@ -623,8 +623,8 @@ def test_paper_budget_blocks_run_in_order_on_the_frozen_code_and_unknown_blocks_
     for line in block_13:  # to 1M steps on --code, the script's precision, a checkpoint every update
         assert f"{frozen}/ppo_procgen_bae.py" in line and "--total-timesteps 1000000 " in line and "bf16" not in line
         assert line.rstrip().endswith("--save-model --checkpoint-every 1") and "--num-threads 1 " in line
-    refused = subprocess.run(["bash", script, str(empty), "1", "14"], capture_output=True, text=True)
-    assert refused.returncode == 2 and "unknown block '14'" in refused.stderr and not empty.exists()
+    refused = subprocess.run(["bash", script, str(empty), "1", "15"], capture_output=True, text=True)
+    assert refused.returncode == 2 and "unknown block '15'" in refused.stderr and not empty.exists()
 
 
 def test_paper_budget_block_14_runs_pairs_6_to_10_then_miner_and_keeps_a_float32_pair_in_float32(tmp_path):
