@@ -933,8 +933,14 @@ def unlock_run_folder(run_path):
 def claim_run_folder(run_path, checkpoint, own_folder, args):
     """Make and lock run_path, then check that this run may write it (run_folder's rules); one line if not."""
     try:
-        os.makedirs(run_path, exist_ok=True)
+        os.makedirs(os.path.dirname(os.path.abspath(run_path)), exist_ok=True)
+        made = False  # by this start: another start's folder is never this run's to remove
+        with contextlib.suppress(FileExistsError):
+            os.mkdir(run_path)
+            made = True
         lock_run_folder(run_path)
+        if made:  # until the run logs, a refusal (usage_error: here, its state, its environments) removes it again
+            UNLOGGED_RUN_FOLDERS.add(run_path)
         used = any(glob.glob(os.path.join(run_path, files)) for files in RUN_FILES)
         if used and checkpoint is not None and (own_folder is None or not os.path.samefile(own_folder, run_path)):
             usage_error(
@@ -1003,17 +1009,7 @@ def run_folder(args):
             f"{args.env_id.replace('/', '-')}__{args.exp_name}__{args.method}__{args.seed}__{int(time.time())}"
         )
     run_path = os.path.join(args.run_dir, args.run_name)
-    new = not os.path.exists(run_path)
-    try:
-        claim_run_folder(run_path, checkpoint, own_folder, args)
-    except SystemExit:
-        if new and os.path.realpath(run_path) in RUN_LOCKS:  # made and locked for the checks: a refusal leaves nothing
-            with contextlib.suppress(OSError):
-                os.rmdir(run_path)
-        unlock_run_folder(run_path)
-        raise
-    if new:  # until the run logs, a refusal (its state, its environments: usage_error) removes it again
-        UNLOGGED_RUN_FOLDERS.add(run_path)
+    claim_run_folder(run_path, checkpoint, own_folder, args)
     return checkpoint, run_path
 
 
