@@ -954,10 +954,9 @@ def unlock_run_folder(run_path):
 def claim_run_folder(run_path, checkpoint, own_folder, args):
     """Make and lock run_path, then check that this run may write it (run_folder's rules); one line if not."""
     try:
-        os.makedirs(os.path.dirname(os.path.abspath(run_path)), exist_ok=True)
         made = False  # by this start: another start's folder is never this run's to remove
         with contextlib.suppress(FileExistsError):
-            os.mkdir(run_path)
+            os.makedirs(run_path)
             made = True
         lock_run_folder(run_path)
         if made:  # until the run logs, a refusal (usage_error: here, its state, its environments) removes it again
