@@ -6,7 +6,7 @@
 #                    [--slurm [--gpus G] [--time HH:MM:SS] [--partition P] [--max-running K]
 #                             [--signal SECONDS] [--no-requeue]] [-- extra flags]
 #
-# Presets: paper-procgen, paper-dmc, paper-pybullet (the paper's grids) and smoke (a tiny grid);
+# Presets: paper-procgen, paper-dmc, paper-pybullet (the paper's grids) and smoke (a tiny grid, eager);
 # --envs and --methods run comma-separated subsets with the preset's script and settings. --seeds
 # takes N (seeds 1..N), A-B or a comma list, each seed in the script's range; a sweep of more than --max-runs
 # runs (default 10,000) is refused. Runs go environment by environment, seed by seed:
@@ -101,7 +101,7 @@ case "$preset" in
   paper-pybullet) script=ppo_continuous_bae.py; envs=(MinitaurBulletEnv-v0 HalfCheetahBulletEnv-v0)
                   default_seeds=5; default_total=2000000; preset_flags=() ;;
   smoke) script=ppo_continuous_bae.py; envs=(dm_control/cartpole-three_poles-v0); default_seeds=1
-         default_total=128; preset_flags=(--num-steps 64 --num-minibatches 2 --update-epochs 1) ;;
+         default_total=128; preset_flags=(--num-steps 64 --num-minibatches 2 --update-epochs 1 --no-compile) ;;
   *) die "unknown preset '$preset' (choose from: paper-procgen, paper-dmc, paper-pybullet, smoke)" ;;
 esac
 # The methods are the script's own (its line METHODS = ("gae", ...)).
@@ -188,7 +188,13 @@ checker=python3; [ -x "$code/.venv/bin/python" ] && checker=$code/.venv/bin/pyth
   "${envs[@]}" -- "${methods[@]}" -- --total-timesteps "$total" "${preset_flags[@]}" "${extra[@]}" <<'EOF' || exit 2
 import ast, glob, importlib, os, re, signal, sys
 
-signal.signal(signal.SIGINT, lambda *_: sys.exit("sweep.sh: interrupted while checking the runs' flags: nothing started"))
+
+def interrupted(*_):  # os._exit: an exception raised inside torch's C++ import code would abort with its traceback
+    sys.stderr.write("sweep.sh: interrupted while checking the runs' flags: nothing started\n")
+    os._exit(1)
+
+
+signal.signal(signal.SIGINT, interrupted)
 code, script, rest = sys.argv[1], sys.argv[2], sys.argv[3:]
 envs, rest = rest[: rest.index("--")], rest[rest.index("--") + 1 :]
 methods, flags = rest[: rest.index("--")], rest[rest.index("--") + 1 :]

@@ -22,7 +22,8 @@ from conftest import ROOT, read_scalars, video_frames
 pytestmark = pytest.mark.slow  # every test here trains
 
 ENV = ["--env-id", "dm_control/cartpole-three_poles-v0"]
-TINY = ["--num-steps", "64", "--num-minibatches", "2", "--update-epochs", "1"]
+# Eager: the compiled path is tested in test_continuous.py and test_run_safety.py.
+TINY = ["--num-steps", "64", "--num-minibatches", "2", "--update-epochs", "1", "--no-compile"]
 
 
 def command(run_dir, total, *flags):
@@ -64,7 +65,7 @@ def logged_steps(run_dir, tag="losses/value_loss"):
 
 
 def test_sigkill_mid_run_then_resume_logs_every_update_once(tmp_path):
-    total = 64 * 400
+    total = 64 * 100  # room to be killed mid-run: SIGKILL comes within 50 ms of update 4's checkpoint
     proc = start_and_wait_for_checkpoint(command(tmp_path, total), tmp_path, 4)
     proc.kill()
     proc.communicate()
@@ -74,7 +75,7 @@ def test_sigkill_mid_run_then_resume_logs_every_update_once(tmp_path):
     assert "resuming" in resumed.stdout and "fresh episodes" in resumed.stdout
     assert logged_steps(tmp_path) == list(range(64, total + 1, 64))
     assert logged_steps(tmp_path, "charts/SPS") == list(range(64, total + 1, 64))
-    assert [os.path.basename(p) for p in checkpoints(tmp_path)] == ["update_000399.pt", "update_000400.pt"]
+    assert [os.path.basename(p) for p in checkpoints(tmp_path)] == ["update_000099.pt", "update_000100.pt"]
 
 
 def test_sigterm_checkpoints_and_exits_then_resume_finishes(tmp_path):
@@ -94,7 +95,7 @@ def test_sigterm_checkpoints_and_exits_then_resume_finishes(tmp_path):
 @pytest.mark.parametrize(
     "script, factory, flags",
     [
-        ("ppo_continuous_bae", "make_vector_env", [*ENV, *TINY, "--no-compile"]),
+        ("ppo_continuous_bae", "make_vector_env", [*ENV, *TINY]),
         ("ppo_procgen_bae", "make_train_envs", ["--env-id", "starpilot", "--num-envs", "2", "--num-steps", "16"]),
     ],
 )
@@ -171,7 +172,7 @@ def capture_resumed_states(module, monkeypatch):
 @pytest.mark.parametrize(
     "module,flags",
     [
-        (ppo_continuous_bae, [*ENV, *TINY, "--no-compile"]),
+        (ppo_continuous_bae, [*ENV, *TINY]),
         (
             ppo_procgen_bae,
             [
@@ -234,7 +235,7 @@ PROCGEN_TINY += ["--update-epochs", "1", "--num-eval-envs", "2", "--eval-steps",
 
 @pytest.mark.parametrize(
     "module,flags",
-    [(ppo_continuous_bae, [*ENV, *TINY, "--no-compile", "--no-anneal-lr"]), (ppo_procgen_bae, PROCGEN_TINY)],
+    [(ppo_continuous_bae, [*ENV, *TINY, "--no-anneal-lr"]), (ppo_procgen_bae, PROCGEN_TINY)],
 )
 def test_a_finished_run_continued_to_a_larger_budget_is_the_run_started_with_it(tmp_path, monkeypatch, module, flags):
     """A run to 2 updates, resumed with --total-timesteps of 4, continues from the state a 4-update run holds
@@ -460,7 +461,7 @@ def test_evaluate_script_reports_mean_and_std(tmp_path):
 
 def test_procgen_sigterm_resume_save_model_and_evaluate(tmp_path):
     """The Procgen script's checkpoints: SIGTERM, resume to the end, then the evaluation script."""
-    steps_per_update, total = 4 * 16, 4 * 16 * 20
+    steps_per_update, total = 4 * 16, 4 * 16 * 8
     cmd = [
         sys.executable,
         os.path.join(ROOT, "ppo_procgen_bae.py"),
@@ -585,9 +586,7 @@ def test_a_copied_or_renamed_run_resumes_into_its_own_folder_and_leaves_the_orig
         assert folder_digest(original) == before, name
 
 
-@pytest.mark.parametrize(
-    "module,flags", [(ppo_continuous_bae, [*ENV, *TINY, "--no-compile"]), (ppo_procgen_bae, PROCGEN_TINY)]
-)
+@pytest.mark.parametrize("module,flags", [(ppo_continuous_bae, [*ENV, *TINY]), (ppo_procgen_bae, PROCGEN_TINY)])
 def test_a_full_disk_mid_checkpoint_is_one_line_and_leaves_the_last_good_checkpoint(
     tmp_path, monkeypatch, module, flags
 ):

@@ -71,13 +71,6 @@ def test_every_method_trains_and_logs_finite_scalars(tmp_path, env_id, method):
         assert all(0 <= v < 0.5 for _, v in scalars["charts/bae_advantage_sign_flips"])
 
 
-@pytest.mark.slow
-def test_compiled_tiny_run_trains(tmp_path):
-    scalars = train(tmp_path, "--method", "drac", "--compile")
-    assert [step for step, _ in scalars["losses/drac_policy_reg"]] == [64, 128]
-    assert all(math.isfinite(v) for _, v in scalars["losses/value_loss"])
-
-
 def reference_epoch(agent, batch, order, minibatch_size, args, drac_obs, drac_noise):
     """One PPO epoch written plainly: CleanRL's loss, loss.backward(), clip_grad_norm_, torch.optim.Adam."""
     optimizer = torch.optim.Adam(agent.parameters(), lr=args.learning_rate, eps=1e-5)

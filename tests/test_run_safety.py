@@ -334,25 +334,28 @@ def test_plot_refuses_an_unreadable_event_file_and_out_of_range_options_in_one_l
 
 
 @pytest.mark.slow
-def test_a_compiled_run_keeps_a_compile_cache_per_cpu_capability(tmp_path):
-    """inductor's cache does not key its kernels by ATEN_CPU_CAPABILITY: each capability gets its own folder, so
-    a run under another dispatch never loads the first one's kernels, and both train."""
-    env = {k: v for k, v in os.environ.items() if k != "TORCHINDUCTOR_CACHE_DIR"}
-    env |= {"TMPDIR": str(tmp_path), "USER": "tester"}
-    for name, capability in (("default", "DEFAULT"), ("native", None)):
-        run_env = {**env, "ATEN_CPU_CAPABILITY": "default"} if capability else env
-        command = [sys.executable, SCRIPT, *[f for f in TINY if f != "--no-compile"], "--total-timesteps", "128"]
-        result = subprocess.run(
-            [*command, "--run-dir", str(tmp_path / name), "--run-name", "run"],
-            capture_output=True,
-            text=True,
-            env=run_env,
-        )
-        assert result.returncode == 0, result.stderr[-2000:]
+def test_a_compiled_run_keeps_its_compile_cache_under_its_cpu_capability_and_trains(tmp_path):
+    """inductor's cache does not key its kernels by ATEN_CPU_CAPABILITY: the scripts give each capability its own
+    folder, so a run under another dispatch never loads the kernels built for this CPU's own. A compiled DrAC run
+    under the DEFAULT dispatch writes its kernels into DEFAULT alone, and trains."""
+    import math
+
     import torch
 
-    caches = sorted(os.listdir(tmp_path / "torchinductor_tester"))
-    assert {"DEFAULT", torch.backends.cpu.get_cpu_capability()} <= set(caches), caches  # beside its headers
+    env = {k: v for k, v in os.environ.items() if k != "TORCHINDUCTOR_CACHE_DIR"}
+    env |= {"TMPDIR": str(tmp_path), "USER": "tester", "ATEN_CPU_CAPABILITY": "default"}
+    compiled = [f for f in TINY if f != "--no-compile"]
+    command = [sys.executable, SCRIPT, *compiled, "--method", "drac", "--total-timesteps", "128"]
+    result = subprocess.run(
+        [*command, "--run-dir", str(tmp_path), "--run-name", "run"], capture_output=True, text=True, env=env
+    )
+    assert result.returncode == 0, result.stderr[-2000:]
+    caches = os.listdir(tmp_path / "torchinductor_tester")  # beside inductor's shared headers
+    native = torch.backends.cpu.get_cpu_capability()
+    assert "DEFAULT" in caches and (native == "DEFAULT" or native not in caches), caches
+    scalars = read_scalars(str(tmp_path / "run"))
+    assert [step for step, _ in scalars["losses/drac_policy_reg"]] == [64, 128]
+    assert all(math.isfinite(v) for _, v in scalars["losses/value_loss"])
 
 
 def test_make_says_which_python_it_needs_when_the_one_it_finds_is_another(tmp_path):

@@ -89,7 +89,7 @@ def test_the_smoke_sweep_runs_as_a_job_array_and_every_task_finishes(tmp_path):
 def test_a_run_past_its_time_limit_checkpoints_before_it_requeues_resumes_and_finishes(tmp_path):
     # Tasks of two minutes, each told 30 s before its limit (Slurm sends it up to 60 s earlier), and at least
     # 2 minutes of training even at 6,000 SPS (this config runs at 1,600-4,000 SPS on the machines it ran on):
-    # it cannot finish in one. Eager updates (--no-compile) keep the start of every task short. The wait allows
+    # it cannot finish in one. The smoke preset's eager updates keep the start of every task short. The wait allows
     # for 700 SPS, a machine shared with other work.
     total = 64 * 12000
     earlier = completions()
@@ -107,7 +107,6 @@ def test_a_run_past_its_time_limit_checkpoints_before_it_requeues_resumes_and_fi
         "--signal",
         "30",
         "--",
-        "--no-compile",
         "--checkpoint-every",
         "0",
     )
