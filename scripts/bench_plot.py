@@ -78,7 +78,7 @@ def report(name, rounds):
 
 
 def main():
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0].replace("\n", " "))
     p.add_argument("runs_dir", nargs="?", default=os.path.join(ROOT, "docs", "results", "2M"))
     p.add_argument("--baseline-commit", default="05294b7", help="commit whose plot.py is the baseline")
     p.add_argument(
