@@ -5,6 +5,7 @@ input is one line (issue 40's table, row by row)."""
 import errno
 import glob
 import hashlib
+import math
 import os
 import signal
 import struct
@@ -338,8 +339,6 @@ def test_a_compiled_run_keeps_its_compile_cache_under_its_cpu_capability_and_tra
     """inductor's cache does not key its kernels by ATEN_CPU_CAPABILITY: the scripts give each capability its own
     folder, so a run under another dispatch never loads the kernels built for this CPU's own. A compiled DrAC run
     under the DEFAULT dispatch writes its kernels into DEFAULT alone, and trains."""
-    import math
-
     import torch
 
     env = {k: v for k, v in os.environ.items() if k != "TORCHINDUCTOR_CACHE_DIR"}
