@@ -1,6 +1,11 @@
 import os
 import sys
 
+# One torch thread per test process: pytest-xdist runs one worker per core, and torch's default of one thread per
+# core in each worker oversubscribes them (a Procgen resume test ran 16x slower beside two busy processes).
+# Set before any test module imports torch; the subprocesses the tests start inherit it.
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 sys.path.insert(0, os.path.join(ROOT, "scripts"))
