@@ -6,7 +6,6 @@ Targets: gae at least 20x faster than the loop at T=256, N=64 on CPU;
 bae with M=4 at most 1.25x the time of gae.
 """
 
-import argparse
 import os
 import sys
 import timeit
@@ -43,9 +42,11 @@ def seconds(fn, sync):
 
 
 def main():
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--device", default="cpu")
-    p.add_argument("--dtype", default="float32", choices=("float32", "float64"))
+    from plot import FlagParser  # scripts/ is on the path: it holds this script
+
+    p = FlagParser(description=__doc__.splitlines()[0])
+    p.add_argument("--device", default="cpu", help="torch device of the tensors (cpu or cuda)")
+    p.add_argument("--dtype", default="float32", choices=("float32", "float64"), help="dtype of the tensors")
     args = p.parse_args()
     torch.set_num_threads(1)
     device, dtype = torch.device(args.device), getattr(torch, args.dtype)

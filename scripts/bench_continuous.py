@@ -27,7 +27,6 @@ alone on Cartpole Three Poles and 0.80 on HalfCheetah; bae >= 0.97x gae,
 rad >= 0.95x.
 """
 
-import argparse
 import os
 import statistics
 import subprocess
@@ -220,7 +219,9 @@ def sps_of_run(script, env_id, method, updates, run_dir, extra):
 
 
 def main():
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    from plot import FlagParser  # scripts/ is on the path: it holds this script
+
+    p = FlagParser(description=__doc__.splitlines()[0])
     p.add_argument("--env-ids", nargs="+", default=list(ENV_IDS), help="environments, one table each")
     p.add_argument("--updates", type=int, default=4, help="updates (of 2048 steps) per run; the first is not timed")
     p.add_argument("--rounds", type=int, default=3, help="interleaved repetitions of every row")
@@ -252,6 +253,9 @@ def main():
         return
     if extra and extra[0] == "--":
         extra = extra[1:]
+    import ppo_continuous_bae
+
+    ppo_continuous_bae.parse_args(["--env-id", args.env_ids[0], *extra])  # the extra flags, checked before any run
     rows = {"environment only": lambda env_id, _: sps_in_subprocess("--env-only", env_id, args.updates)}
     script = os.path.join(ROOT, "ppo_continuous_bae.py")
     for method in args.methods:

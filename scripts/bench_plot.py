@@ -11,7 +11,6 @@ plot.py in wall seconds). The targets: plot.py at least 10x faster than the base
 the checked reader (record checksums) within 10% of the time of --reader-commit's, which read without them.
 """
 
-import argparse
 import importlib.util
 import logging
 import os
@@ -78,8 +77,15 @@ def report(name, rounds):
 
 
 def main():
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0].replace("\n", " "))
-    p.add_argument("runs_dir", nargs="?", default=os.path.join(ROOT, "docs", "results", "2M"))
+    from plot import FlagParser  # scripts/ is on the path: it holds this script
+
+    p = FlagParser(description=__doc__.split("\n\n")[0].replace("\n", " "))
+    p.add_argument(
+        "runs_dir",
+        nargs="?",
+        default=os.path.join(ROOT, "docs", "results", "2M"),
+        help="folder of run folders, at any depth",
+    )
     p.add_argument("--baseline-commit", default="05294b7", help="commit whose plot.py is the baseline")
     p.add_argument(
         "--reader-commit", default="e9be5f4", help="commit whose event reader (no checksums) is the reader's baseline"

@@ -23,7 +23,6 @@ each round counts the fastest of --passes passes.
 Every mode first prints the CPU and whether it has native bf16.
 """
 
-import argparse
 import json
 import os
 import resource
@@ -210,7 +209,9 @@ def main():
     if sys.argv[1:2] == ["--cnn-child"]:
         code, precisions, images, passes = sys.argv[2:6]
         return cnn_child(code, precisions.split(","), int(images), int(passes))
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    from plot import FlagParser  # scripts/ is on the path: it holds this script
+
+    p = FlagParser(description=__doc__.splitlines()[0])
     p.add_argument("--updates", type=int, default=1, help="updates (of 64 x 256 steps) per run")
     p.add_argument(
         "--methods",
@@ -245,6 +246,10 @@ def main():
     args, extra = p.parse_known_args()
     if min(args.rounds, args.updates, args.images, args.passes) <= 0:
         p.error("--rounds, --updates, --images and --passes must be positive")
+    extra = [f for f in extra if f != "--"]
+    import ppo_procgen_bae
+
+    ppo_procgen_bae.parse_args(["--method", args.methods[0], *extra])  # the extra flags, checked before any run
     print(cpu_line(), flush=True)
     if args.baseline and not os.path.isfile(os.path.join(args.baseline, "ppo_procgen_bae.py")):
         p.error(f"--baseline {args.baseline}: no ppo_procgen_bae.py there")
@@ -254,7 +259,6 @@ def main():
         for name, ms in time_optimizer_steps(args.rounds).items():
             print(f"{name:26s} {ms:6.2f} ms per step (clip + Adam, median of {args.rounds} interleaved rounds)")
         return
-    extra = [f for f in extra if f != "--"]
     batch = 64 * 256
     runs = {}
     for _ in range(args.rounds):

@@ -35,7 +35,9 @@ def value_pass_seconds(agent, images, chunk, augment, generator, bf16):
 
 
 def main():
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    from plot import FlagParser  # scripts/ is on the path: it holds this script
+
+    p = FlagParser(description=__doc__.splitlines()[0])
     p.add_argument("--chunks", type=int, nargs="+", default=[64, 128, 512, 2048], help="chunk sizes to time")
     p.add_argument("--rounds", type=int, default=2, help="interleaved repetitions (median time)")
     p.add_argument("--bf16", action=argparse.BooleanOptionalAction, default=True, help="bfloat16 autocast")

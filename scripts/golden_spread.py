@@ -14,7 +14,6 @@ change must exceed it.
 tolerance of today, without running.
 """
 
-import argparse
 import json
 import os
 import sys
@@ -62,10 +61,16 @@ def tolerance_used(recorded, logged):
 
 
 def main():
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--scripts", nargs="+", default=sorted(CONFIGS), choices=sorted(CONFIGS))
-    p.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
-    p.add_argument("--dispatches", nargs="+", default=list(DISPATCHES), choices=list(DISPATCHES))
+    from plot import FlagParser  # scripts/ is on the path: it holds this script
+
+    p = FlagParser(description=__doc__.split("\n\n")[0])
+    p.add_argument(
+        "--scripts", nargs="+", default=sorted(CONFIGS), choices=sorted(CONFIGS), help="golden configurations"
+    )
+    p.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS, help="methods to run")
+    p.add_argument(
+        "--dispatches", nargs="+", default=list(DISPATCHES), choices=list(DISPATCHES), help="CPU dispatches to pin"
+    )
     p.add_argument("--no-changes", action="store_true", help="measure the dispatches only")
     p.add_argument("--jobs", type=int, default=2, help="runs at a time (each uses one thread)")
     p.add_argument(

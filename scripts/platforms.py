@@ -7,7 +7,6 @@ training scripts log them (the text `platform`; runs of code before it say "not 
 A comparison whose runs changed platform shows it here, without comparing trajectories.
 """
 
-import argparse
 import os
 import re
 import sys
@@ -36,7 +35,9 @@ def platform_rows(folder):
 
 
 def main():
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    from plot import FlagParser  # scripts/ is on the path: it holds this script
+
+    p = FlagParser(description=__doc__.splitlines()[0])
     p.add_argument("paths", nargs="+", help="run folders, or folders of them")
     args = p.parse_args()
     missing = [path for path in args.paths if not os.path.isdir(path)]

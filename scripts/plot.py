@@ -599,7 +599,9 @@ def save_grid(runs, panels, bins, out):
 
 
 class FlagParser(argparse.ArgumentParser):
-    """The tables' and figures' parser: no abbreviated flags; a misspelt or shortened one is told the nearest."""
+    """The parser of the scripts under scripts/ (the training scripts' OneLineErrorParser, without their torch
+    import): bad input is one error line and exit status 2; no abbreviated flags, a misspelt or shortened one is
+    told the nearest."""
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, allow_abbrev=False, **kwargs)
@@ -611,7 +613,7 @@ class FlagParser(argparse.ArgumentParser):
                 typed, [s for a in self._actions for s in a.option_strings], n=3, cutoff=0.7
             )
             message += f"; did you mean {' or '.join(close)}?" if close else ""
-        super().error(message)
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
 
 
 def main():

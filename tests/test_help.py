@@ -38,6 +38,31 @@ def test_help(script):
         assert not [entry for entry in entries if entry.count("(default:") > 1], "a default printed twice"
 
 
+# The positional arguments (and required options) a script needs before argparse looks at its other flags.
+NEEDED = {
+    "scripts/bae_diagnostics.py": ["runs"],
+    "scripts/evaluate.py": ["model.pt"],
+    "scripts/paper_claims.py": ["results"],
+    "scripts/platforms.py": ["runs"],
+    "scripts/plot.py": ["runs", "--out", "figures"],
+    "scripts/published_ppo.py": ["runs"],
+}
+# The benchmarks that pass the flags they do not know on to a training script, which refuses them.
+PASSED_ON = {"scripts/bench_continuous.py": "ppo_continuous_bae.py", "scripts/bench_procgen.py": "ppo_procgen_bae.py"}
+
+
+@pytest.mark.parametrize("script", [s for s in SCRIPTS if s.endswith(".py")])
+def test_a_shortened_flag_is_refused_in_one_line_that_names_the_flag_meant(script):
+    """No script takes an abbreviation (argparse's allow_abbrev, whose `--hel` would print the help): it is one
+    error line, exit status 2, before anything runs."""
+    result = subprocess.run(
+        [sys.executable, script, *NEEDED.get(script, []), "--hel"], capture_output=True, text=True, cwd=ROOT
+    )
+    name = PASSED_ON.get(script, os.path.basename(script))
+    assert (result.returncode, result.stdout) == (2, "")
+    assert result.stderr == f"{name}: error: unrecognized arguments: --hel; did you mean --help? (see --help)\n"
+
+
 DOCS = ["README.md", *sorted(os.path.relpath(p, ROOT) for p in glob.glob(os.path.join(ROOT, "docs", "*.md")))]
 SCRIPT_WORD = re.compile(r"(?:^|(?<=[\s(`]))((?:\./)?(?:scripts/\w+\.(?:py|sh)|ppo_\w+_bae\.py))(?=[\s`)]|$)")
 
