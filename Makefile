@@ -37,7 +37,8 @@ watch: setup
 	$(PY) scripts/evaluate.py docs/results/2M/HalfCheetahBulletEnv-v0__bae-authors__1/model.pt --episodes 3 \
 	  --video videos/halfcheetah_bae-authors_1.mp4
 
-# The tests run in parallel, one worker per CPU (pytest-xdist); PYTEST_WORKERS=0 runs them in one process.
+# The tests run in parallel, one worker per CPU (pytest-xdist), each with one torch thread (tests/conftest.py);
+# PYTEST_WORKERS=0 runs them in one process.
 PYTEST_WORKERS ?= auto
 
 test: setup lint
