@@ -24,8 +24,9 @@ case "${1:-}" in
   -h|--help) usage; exit 0 ;;
   --unfinished) mode=unfinished; shift ;;
   --restore) mode=restore; shift ;;
+  -*) die "unknown option '$1' (see --help)" ;;
 esac
-[ $# -eq 2 ] || { usage >&2; exit 2; }
+[ $# -eq 2 ] || die "give two folders, got $# (see --help)"
 shopt -s nullglob
 
 if [ "$mode" = restore ]; then

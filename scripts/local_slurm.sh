@@ -109,5 +109,5 @@ case "${1:-}" in
   stop) stop ;;
   env) echo "export SLURM_CONF=$conf" ;;
   -h|--help) sed -n '2,12p' "$0" | sed 's/^# \{0,1\}//' ;;
-  *) sed -n '2,12p' "$0" | sed 's/^# \{0,1\}//' >&2; exit 2 ;;
+  *) die "${1:+unknown command '$1': }choose start, stop or env (see --help)" ;;
 esac

@@ -43,10 +43,11 @@ while [ $# -gt 0 ]; do
     --no-check) no_check=(--no-check); shift ;;
     --code) code=${2:?--code needs a value}; shift 2 ;;
     -h|--help) usage; exit 0 ;;
+    -*) die "unknown option '$1' (see --help)" ;;
     *) break ;;
   esac
 done
-[ $# -ge 1 ] || { usage >&2; exit 2; }
+[ $# -ge 1 ] || die "give RUN_DIR (see --help)"
 run_dir=$1; shift
 all_blocks=(1 2 3 4 5 6 7 8 9 10 11 12 13 14)
 blocks=("$@"); [ ${#blocks[@]} -gt 0 ] || blocks=("${all_blocks[@]}")

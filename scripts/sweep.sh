@@ -32,9 +32,8 @@ usage() { awk 'NR > 1 && !/^#/ { exit } NR > 1 { sub(/^# ?/, ""); print }' "$0";
 die() { echo "sweep.sh: error: $*" >&2; exit 2; }
 
 root=$(cd "$(dirname "$0")/.." && pwd)
-[ $# -ge 1 ] || { usage >&2; exit 2; }
-case "$1" in -h|--help) usage; exit 0 ;; esac
-preset=$1; shift
+case "${1:-}" in -h|--help) usage; exit 0 ;; esac
+preset=${1:-}; [ $# -eq 0 ] || shift
 
 jobs=$(nproc); dry_run=0; check=1; slurm=0; seeds=""; total=""; run_dir=""; only_envs=""; only_methods=""; extra=()
 cpus=""; gpus=""; time_limit=""; partition=""; label=""; code=$root; max_running=""; signal_s=""; requeue=""
@@ -102,7 +101,7 @@ case "$preset" in
                   default_seeds=5; default_total=2000000; preset_flags=() ;;
   smoke) script=ppo_continuous_bae.py; envs=(dm_control/cartpole-three_poles-v0); default_seeds=1
          default_total=128; preset_flags=(--num-steps 64 --num-minibatches 2 --update-epochs 1 --no-compile) ;;
-  *) die "unknown preset '$preset' (choose from: paper-procgen, paper-dmc, paper-pybullet, smoke)" ;;
+  *) die "${preset:+unknown preset '$preset': }choose a preset: paper-procgen, paper-dmc, paper-pybullet or smoke" ;;
 esac
 # The methods are the script's own (its line METHODS = ("gae", ...)).
 read -r -a methods <<< "$(sed -n 's/^METHODS = (\([^)]*\)).*/\1/p' "$code/$script" | tr -d '",')"

@@ -63,6 +63,14 @@ def test_a_shortened_flag_is_refused_in_one_line_that_names_the_flag_meant(scrip
     assert result.stderr == f"{name}: error: unrecognized arguments: --hel; did you mean --help? (see --help)\n"
 
 
+@pytest.mark.parametrize("script", [s for s in SCRIPTS if s.endswith(".sh")])
+@pytest.mark.parametrize("args", [[], ["--hel"]])
+def test_a_shell_scripts_missing_argument_or_unknown_option_is_one_error_line(script, args):
+    result = subprocess.run(["bash", script, *args], capture_output=True, text=True, cwd=ROOT)
+    assert (result.returncode, result.stdout) == (2, "")
+    assert len(result.stderr.splitlines()) == 1 and result.stderr.startswith(f"{os.path.basename(script)}: error: ")
+
+
 DOCS = ["README.md", *sorted(os.path.relpath(p, ROOT) for p in glob.glob(os.path.join(ROOT, "docs", "*.md")))]
 SCRIPT_WORD = re.compile(r"(?:^|(?<=[\s(`]))((?:\./)?(?:scripts/\w+\.(?:py|sh)|ppo_\w+_bae\.py))(?=[\s`)]|$)")
 
