@@ -36,12 +36,13 @@ set -euo pipefail
 
 usage() { awk 'NR > 1 && !/^#/ { exit } NR > 1 { sub(/^# ?/, ""); print }' "$0"; }  # the comment above
 die() { echo "paper_budget.sh: error: $*" >&2; exit 2; }
+value() { [ $# -ge 2 ] || die "$1 needs a value"; echo "$2"; }  # an option's value, or one error line
 dry_run=(); no_check=(); code=$(cd "$(dirname "$0")/.." && pwd)
 while [ $# -gt 0 ]; do
   case "$1" in
     --dry-run) dry_run=(--dry-run); shift ;;
     --no-check) no_check=(--no-check); shift ;;
-    --code) code=${2:?--code needs a value}; shift 2 ;;
+    --code) code=$(value "$@"); shift 2 ;;
     -h|--help) usage; exit 0 ;;
     -*) die "unknown option '$1' (see --help)" ;;
     *) break ;;

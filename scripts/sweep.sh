@@ -30,6 +30,7 @@ set -euo pipefail
 
 usage() { awk 'NR > 1 && !/^#/ { exit } NR > 1 { sub(/^# ?/, ""); print }' "$0"; }  # the comment above
 die() { echo "sweep.sh: error: $*" >&2; exit 2; }
+value() { [ $# -ge 2 ] || die "$1 needs a value"; echo "$2"; }  # an option's value, or one error line
 
 root=$(cd "$(dirname "$0")/.." && pwd)
 case "${1:-}" in -h|--help) usage; exit 0 ;; esac
@@ -40,24 +41,24 @@ cpus=""; gpus=""; time_limit=""; partition=""; label=""; code=$root; max_running
 max_runs=10000
 while [ $# -gt 0 ]; do
   case "$1" in
-    --jobs) jobs=${2:?--jobs needs a value}; shift 2 ;;
+    --jobs) jobs=$(value "$@"); shift 2 ;;
     --dry-run) dry_run=1; shift ;;
     --no-check) check=0; shift ;;
     --slurm) slurm=1; shift ;;
-    --seeds) seeds=${2:?--seeds needs a value}; shift 2 ;;
-    --total-timesteps) total=${2:?--total-timesteps needs a value}; shift 2 ;;
-    --run-dir) run_dir=${2:?--run-dir needs a value}; shift 2 ;;
-    --envs) only_envs=${2:?--envs needs a value}; shift 2 ;;
-    --methods) only_methods=${2:?--methods needs a value}; shift 2 ;;
-    --cpus) cpus=${2:?--cpus needs a value}; shift 2 ;;
-    --gpus) gpus=${2:?--gpus needs a value}; shift 2 ;;
-    --time) time_limit=${2:?--time needs a value}; shift 2 ;;
-    --partition) partition=${2:?--partition needs a value}; shift 2 ;;
-    --label) label=${2:?--label needs a value}; shift 2 ;;
-    --code) code=${2:?--code needs a value}; shift 2 ;;
-    --max-running) max_running=${2:?--max-running needs a value}; shift 2 ;;
-    --max-runs) max_runs=${2:?--max-runs needs a value}; shift 2 ;;
-    --signal) signal_s=${2:?--signal needs a value}; shift 2 ;;
+    --seeds) seeds=$(value "$@"); shift 2 ;;
+    --total-timesteps) total=$(value "$@"); shift 2 ;;
+    --run-dir) run_dir=$(value "$@"); shift 2 ;;
+    --envs) only_envs=$(value "$@"); shift 2 ;;
+    --methods) only_methods=$(value "$@"); shift 2 ;;
+    --cpus) cpus=$(value "$@"); shift 2 ;;
+    --gpus) gpus=$(value "$@"); shift 2 ;;
+    --time) time_limit=$(value "$@"); shift 2 ;;
+    --partition) partition=$(value "$@"); shift 2 ;;
+    --label) label=$(value "$@"); shift 2 ;;
+    --code) code=$(value "$@"); shift 2 ;;
+    --max-running) max_running=$(value "$@"); shift 2 ;;
+    --max-runs) max_runs=$(value "$@"); shift 2 ;;
+    --signal) signal_s=$(value "$@"); shift 2 ;;
     --no-requeue) requeue=0; shift ;;
     --) shift; extra=("$@"); break ;;
     *) die "unknown option '$1' (see --help)" ;;

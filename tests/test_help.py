@@ -71,6 +71,18 @@ def test_a_shell_scripts_missing_argument_or_unknown_option_is_one_error_line(sc
     assert len(result.stderr.splitlines()) == 1 and result.stderr.startswith(f"{os.path.basename(script)}: error: ")
 
 
+@pytest.mark.parametrize(
+    "command,message",
+    [
+        (["scripts/sweep.sh", "smoke", "--jobs"], "sweep.sh: error: --jobs needs a value\n"),
+        (["scripts/paper_budget.sh", "--code"], "paper_budget.sh: error: --code needs a value\n"),
+    ],
+)
+def test_an_option_without_its_value_is_one_error_line(command, message):
+    result = subprocess.run(["bash", *command], capture_output=True, text=True, cwd=ROOT)
+    assert (result.returncode, result.stdout, result.stderr) == (2, "", message)
+
+
 DOCS = ["README.md", *sorted(os.path.relpath(p, ROOT) for p in glob.glob(os.path.join(ROOT, "docs", "*.md")))]
 SCRIPT_WORD = re.compile(r"(?:^|(?<=[\s(`]))((?:\./)?(?:scripts/\w+\.(?:py|sh)|ppo_\w+_bae\.py))(?=[\s`)]|$)")
 
