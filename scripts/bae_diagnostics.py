@@ -157,6 +157,8 @@ def main(argv=None):
         comparison = read_comparison(args.comparison)
     rows = []
     for run in args.runs:
+        if not os.path.isdir(run):
+            p.exit(2, f"bae_diagnostics.py: error: {run} is not a folder\n")
         name = os.path.basename(os.path.normpath(run))
         try:  # a bad name, or an event file that fails its checksums or does not parse
             env, method, _ = plot.parse_run_name(name) or ("runs", "bae", None)

@@ -68,6 +68,11 @@ def test_a_bae_run_without_the_diagnostics_is_refused_in_one_line(tmp_path):
     result = run(str(tmp_path / "envA__bae__1"))
     assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1
     assert "has no charts/bae_advantage_distance" in result.stderr
+    missing = run(str(tmp_path / "envA__bae__2"))
+    assert (missing.returncode, missing.stderr) == (
+        2,
+        f"bae_diagnostics.py: error: {tmp_path / 'envA__bae__2'} is not a folder\n",
+    )
 
 
 def test_dose_points_per_method_against_gae_with_the_diag_run_standing_for_bae(tmp_path):
