@@ -502,9 +502,11 @@ def test_the_procgen_pairs_report_regenerates_from_the_finished_pairs(tmp_path):
     runs.mkdir()
     for name in names:
         (runs / name).symlink_to(os.path.join(pairs, name))
+    with open(os.path.join(pairs, "report", "claims.csv")) as f:  # its sensitivity columns: which pairs left out
+        dropped = [c.removeprefix("verdict_without_").replace("_", ",") for c in next(csv.reader(f)) if "without" in c]
     commands = [
         ["plot.py", str(runs), "--out", str(out)],
-        ["paper_claims.py", str(out), "--paired", "--without", "1"],
+        ["paper_claims.py", str(out), "--paired", *[arg for seeds in dropped for arg in ("--without", seeds)]],
         ["published_ppo.py", *[str(runs / name) for name in names], "--csv", str(out / "published_ppo.csv")],
     ]
     for script, *args in commands:
@@ -890,8 +892,8 @@ def test_results_md_quotes_the_procgen_pairs_seeds_table():
 
 
 def test_results_md_quotes_the_procgen_pairs_claims_table():
-    """docs/RESULTS.md's Procgen answer table is report/claims.csv's rows (paper_claims.py --paired --without 1),
-    to the digits printed."""
+    """docs/RESULTS.md's Procgen answer table is report/claims.csv's rows (paper_claims.py --paired --without ...,
+    a verdict column per --without), to the digits printed."""
     with open(os.path.join(ROOT, "docs", "results", "procgen_pairs", "report", "claims.csv")) as f:
         claims = list(csv.DictReader(f))
     with open(os.path.join(ROOT, "docs", "RESULTS.md")) as f:
@@ -914,7 +916,7 @@ def test_results_md_quotes_the_procgen_pairs_claims_table():
             f"{float(r['sign_flip_p']):.3g}",
             f"{float(r['detectable_pct']):.1f}%",
             r["verdict"],
-            r["verdict_without_1"],
+            *[r[column] for column in r if column.startswith("verdict_without_")],
         ]
         for r in claims
     ]
