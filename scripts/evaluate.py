@@ -229,8 +229,8 @@ def main(argv=None):
     for name, returns in evaluate(train_args, saved, args).items():
         actions = "uniformly random" if args.uniform_random else "greedy" if args.greedy else "sampled"
         print(
-            f"{name}: return {np.mean(returns):.2f} +- {np.std(returns):.2f} over {len(returns)} episodes "
-            f"({actions} actions)"
+            f"{name}: return {np.mean(returns):.2f} +- {np.std(returns):.2f} over {len(returns)} "
+            f"episode{'s' * (len(returns) > 1)} ({actions} actions)"
         )
 
 
