@@ -75,6 +75,7 @@ def test_a_shell_scripts_missing_argument_or_unknown_option_is_one_error_line(sc
     "command,message",
     [
         (["scripts/sweep.sh", "smoke", "--jobs"], "sweep.sh: error: --jobs needs a value\n"),
+        (["scripts/sweep.sh", "smoke", "--run-dir", ""], "sweep.sh: error: --run-dir needs a value\n"),
         (["scripts/paper_budget.sh", "--code"], "paper_budget.sh: error: --code needs a value\n"),
     ],
 )
