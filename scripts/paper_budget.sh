@@ -36,7 +36,7 @@ set -euo pipefail
 
 usage() { awk 'NR > 1 && !/^#/ { exit } NR > 1 { sub(/^# ?/, ""); print }' "$0"; }  # the comment above
 die() { echo "paper_budget.sh: error: $*" >&2; exit 2; }
-value() { [ -n "${2:-}" ] || die "$1 needs a value"; echo "$2"; }  # an option's value, or one error line
+value() { [ -n "${2:-}" ] || die "$1 needs a value"; printf '%s\n' "$2"; }  # an option's value, or one error line
 dry_run=(); no_check=(); code=$(cd "$(dirname "$0")/.." && pwd)
 while [ $# -gt 0 ]; do
   case "$1" in

@@ -30,7 +30,7 @@ set -euo pipefail
 
 usage() { awk 'NR > 1 && !/^#/ { exit } NR > 1 { sub(/^# ?/, ""); print }' "$0"; }  # the comment above
 die() { echo "sweep.sh: error: $*" >&2; exit 2; }
-value() { [ -n "${2:-}" ] || die "$1 needs a value"; echo "$2"; }  # an option's value, or one error line
+value() { [ -n "${2:-}" ] || die "$1 needs a value"; printf '%s\n' "$2"; }  # an option's value, or one error line
 
 root=$(cd "$(dirname "$0")/.." && pwd)
 case "${1:-}" in -h|--help) usage; exit 0 ;; esac
