@@ -420,10 +420,10 @@ def main(argv=None):
             if run.end_update(iteration, global_step, scalars, recent_returns, video, state):
                 break
     finally:
-        run.close()
         envs.close()
         if render_env is not None:
             render_env.close()
+        run.close()
     run.finish({"args": vars(args), "agent": agent.state_dict(), "obs_rms": dict(vars(envs.obs_rms))})
 
 
@@ -1202,6 +1202,7 @@ class RunOutputs:
         self.args, self.path, self.tracking = args, path, None
         self.last_checkpoint = checkpoint["resumed_from"] if checkpoint else None
         self.stop_signal, self.handlers = stop
+        self.complete = checkpoint is not None and checkpoint["iteration"] == args.num_iterations
         if args.track:  # before the writer: wandb mirrors what it writes
             import wandb
 
@@ -1230,7 +1231,7 @@ class RunOutputs:
         recent = f"{np.mean(recent_returns):.{RETURN_DECIMALS}f}" if recent_returns else "n/a"
         progress = f"update {iteration}/{args.num_iterations}  step {global_step}  SPS {scalars['charts/SPS']}"
         print(f"{progress}  return (last {RETURN_WINDOW} episodes) {recent}", flush=True)
-        last = iteration == args.num_iterations
+        last = self.complete = iteration == args.num_iterations
         if args.capture_video and (iteration == 1 or last or iteration % args.video_every == 0):
             os.makedirs(os.path.join(self.path, "videos"), exist_ok=True)
             path = os.path.join(self.path, "videos", f"update_{iteration:06d}.mp4")
@@ -1243,29 +1244,32 @@ class RunOutputs:
         if self.stop_signal or last or (args.checkpoint_every and iteration % args.checkpoint_every == 0):
             folder = os.path.join(self.path, "checkpoints")
             self.last_checkpoint = write_checkpoint(folder, iteration, state(), self.writer)
-        if self.stop_signal:
+        if self.stop_signal and not last:  # a signal during the last update ends a complete run: it keeps its model
             print(f"stopped after update {iteration}; continue with --resume auto (checkpoint {self.last_checkpoint})")
-        return bool(self.stop_signal)
+        return bool(self.stop_signal) and not last
 
     def close(self):
-        for sig, handler in self.handlers.items():
-            signal.signal(sig, handler)
         self.writer.close()
         unlock_run_folder(self.path)
         if self.tracking is not None:
             self.tracking.finish()
+        for sig, handler in self.handlers.items():  # last: a stop signal until here still finds the run's handler
+            signal.signal(sig, handler)
 
     def finish(self, model):
-        """After the run: the final model (--save-model, unless stopped), where the logs are, the exit status."""
-        if self.args.save_model and not self.stop_signal:
+        """After the run: the final model (--save-model, unless stopped early), where the logs are, the exit status."""
+        stopped = self.stop_signal and not self.complete
+        if self.args.save_model and not stopped:
             save_atomically(model, os.path.join(self.path, "model.pt"))
         tensorboard = os.path.join(sys.prefix, "bin", "tensorboard")  # the one installed with this Python
         tensorboard = (
             shown(tensorboard) if os.path.exists(tensorboard) else shutil.which("tensorboard") or "tensorboard"
         )
         print(f"TensorBoard logs: {shown(self.path)} (to view them: {tensorboard} --logdir {shown(self.path)})")
-        if self.stop_signal:
+        if stopped:
             sys.exit(128 + self.stop_signal[0])
+        if self.stop_signal:
+            print(f"{signal.Signals(self.stop_signal[0]).name} came as the run ended: it ran all its updates")
 
 
 def record_episode(env, policy, path, seed, max_steps=None):

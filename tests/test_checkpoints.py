@@ -117,6 +117,38 @@ def test_a_sigterm_while_the_environments_are_built_ends_the_run_at_the_first_ch
     assert [os.path.basename(p) for p in checkpoints(tmp_path)] == ["update_000001.pt"]
 
 
+@pytest.mark.parametrize(
+    "script, flags",
+    [
+        ("ppo_continuous_bae", [*ENV, *TINY, "--total-timesteps", "128"]),
+        (
+            "ppo_procgen_bae",
+            ["--env-id", "starpilot", "--num-envs", "2", "--num-steps", "16", "--total-timesteps", "64"],
+        ),
+    ],
+)
+def test_a_sigterm_in_the_last_update_leaves_a_complete_run_with_its_model_and_exit_status_0(script, flags, tmp_path):
+    # Slurm's warning can land as a run ends (seen in CI): a run that did all its updates is finished, not stopped.
+    code = (
+        "import os, signal, sys\n"
+        f"import {script} as script\n"
+        "write = script.write_checkpoint\n"
+        "def signalled(folder, iteration, *rest):\n"
+        "    if iteration == 2:\n"
+        "        os.kill(os.getpid(), signal.SIGTERM)\n"
+        "    return write(folder, iteration, *rest)\n"
+        "script.write_checkpoint = signalled\n"
+        "script.main(sys.argv[1:])\n"
+    )
+    run = [*flags, "--checkpoint-every", "1", "--save-model", "--run-dir", str(tmp_path), "--run-name", "run"]
+    done = subprocess.run([sys.executable, "-c", code, *run], capture_output=True, text=True, cwd=ROOT, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert "SIGTERM: finishing this update" in done.stderr and "stopped after" not in done.stdout
+    assert "SIGTERM came as the run ended: it ran all its updates" in done.stdout
+    assert (tmp_path / "run" / "model.pt").exists()
+    assert [os.path.basename(p) for p in checkpoints(tmp_path)] == ["update_000001.pt", "update_000002.pt"]
+
+
 def assert_same(a, b, where="state"):
     """a == b, recursively through dicts, lists and tuples of tensors, arrays and plain values."""
     if isinstance(a, dict):

@@ -114,20 +114,26 @@ def test_a_run_past_its_time_limit_checkpoints_before_it_requeues_resumes_and_fi
     name = f"{CARTPOLE}__gae__1"
     log = (tmp_path / "logs" / f"{name}.log").read_text()
     assert (tmp_path / "logs" / f"{name}.done").exists(), log
-    starts = re.findall(r"\[sweep\.slurm (\S+) job \d+, start (\d+)\] task 0 starts", log)
-    warnings = re.findall(r"\[sweep\.slurm (\S+) job \d+, start (\d+)\] USR1: the time limit is near", log)
-    assert len(starts) >= 2 and len(warnings) == len(starts) - 1, log
-    for (started, attempt), (warned, warned_attempt) in zip(starts, warnings):
-        assert attempt == warned_attempt
-        seconds = time.mktime(time.strptime(warned, "%Y-%m-%dT%H:%M:%S")) - time.mktime(
-            time.strptime(started, "%Y-%m-%dT%H:%M:%S")
+    starts = re.split(r"(?m)^(?=\[sweep\.slurm \S+ job \d+, start \d+\] task 0 starts)", log)[1:]  # one part per start
+    assert len(starts) >= 2 and starts[-1].rstrip().endswith("] finished"), log
+    last_update = f"update {total // 64}/{total // 64} "
+    for attempt, (part, after) in enumerate(zip(starts, starts[1:] + [None])):
+        started = re.match(r"\[sweep\.slurm (\S+) job \d+, start (\d+)\]", part)
+        warned = re.search(r"\[sweep\.slurm (\S+) job \d+, start (\d+)\] USR1: the time limit is near", part)
+        assert int(started[2]) == attempt and (warned or after is None), part
+        if warned is None:
+            continue
+        seconds = time.mktime(time.strptime(warned[1], "%Y-%m-%dT%H:%M:%S")) - time.mktime(
+            time.strptime(started[1], "%Y-%m-%dT%H:%M:%S")
         )
-        assert 0 <= seconds < 120, log  # before the two-minute limit
-    assert log.count("SIGTERM: finishing this update") == len(warnings)
-    stopped = [int(n) for n in re.findall(r"stopped after update (\d+);", log)]
-    resumed = [int(n) for n in re.findall(r"resuming \S+ after update (\d+) ", log)]
-    assert stopped and stopped == resumed and stopped[0] > 0, log  # from each checkpoint, not from step 0
-    assert log.count("stopped at its checkpoint before the time limit: requeued") == len(warnings)
+        assert int(warned[2]) == attempt and 0 <= seconds < 120, part  # before the two-minute limit
+        if last_update in part[: warned.start()]:  # the warning came as the run ended: its next start trains nothing
+            assert after is None or f"after update {total // 64} " in after, part
+            continue
+        stopped = re.search(r"stopped after update (\d+);", part)
+        assert "SIGTERM: finishing this update" in part and stopped and int(stopped[1]) > 0, part
+        assert "stopped at its checkpoint before the time limit: requeued" in part, part
+        assert re.search(rf"resuming \S+ after update {stopped[1]} ", after), after  # from its checkpoint
     assert [s for s, _ in read_scalars(str(tmp_path / name))["losses/value_loss"]] == list(range(64, total + 1, 64))
     ended = completions()[len(earlier) :]
     assert ended.count("JobState=") >= len(starts) and "JobState=TIMEOUT" not in ended, ended
