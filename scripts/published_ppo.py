@@ -12,8 +12,8 @@ exist (column "updates"). Per method, environment, split and published step: eac
 its standard error across seeds, the published mean +- std and range of runs, whether the mean lies within
 each, how many seeds lie below, within and above the published runs' range (seed against run, like with like),
 and the gap of the means in standard errors of that gap (ours' and the published mean's, std / sqrt(3)).
---figure draws each method's mean trailing return over seeds with a band of +- its standard error, beside the
-published mean +- std and the published runs' own values.
+--figure draws each method's mean trailing return over seeds with a band of +- its standard error (on the test
+levels at the updates that played them only), beside the published mean +- std and the published runs' own values.
 """
 
 import csv
@@ -43,6 +43,12 @@ def trailing_means(episode_steps, episode_returns, update_steps, window=WINDOW):
     first = np.maximum(ended - window, 0)
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(ended > 0, (cumulative[ended] - cumulative[first]) / (ended - first), np.nan)
+
+
+def updates_with_episodes(episode_steps, update_steps):
+    """[U] bool: True at each update by whose step an episode ended after the previous update's step."""
+    ended = np.searchsorted(np.sort(episode_steps), update_steps, side="right")
+    return np.diff(ended, prepend=0) > 0
 
 
 def value_at(update_steps, means, step, half_span=HALF_SPAN):
@@ -80,7 +86,7 @@ def read_published(path):
 
 
 def run_curves(path):
-    """{split: (update steps, trailing means)} of one run folder."""
+    """{split: (update steps, trailing means, updates with new episodes)} of one run folder."""
     scalars = read_scalars(path, tags={"losses/value_loss", *SPLITS.values()})
     update_steps = np.array([s for s, _ in scalars.get("losses/value_loss", [])])
     curves = {}
@@ -88,6 +94,7 @@ def run_curves(path):
         if scalars.get(tag) and len(update_steps):
             steps, returns = zip(*scalars[tag])
             curves[split] = (update_steps, trailing_means(steps, returns, update_steps))
+            curves[split] += (updates_with_episodes(steps, update_steps),)
     return curves
 
 
@@ -97,7 +104,7 @@ def compare(runs, published):
     for (env, method), seeds in sorted(runs.items()):
         for split in SPLITS:
             for step, mean, std, lowest, highest, published_runs in published.get((env, split), []):
-                values = {seed: value_at(*curves[split], step) for seed, curves in seeds.items() if split in curves}
+                values = {seed: value_at(*curves[split][:2], step) for seed, curves in seeds.items() if split in curves}
                 values = {seed: v for seed, v in values.items() if v[1]}
                 if len(values) < len(seeds):  # past some seed's end: not a like-for-like mean
                     continue
@@ -137,24 +144,28 @@ def figure(runs, published, path):
     fig, axes = plot.plt.subplots(1, len(panels), figsize=(5.5 * len(panels), 4), squeeze=False)
     methods = plot.ordered({method for _, method in runs})
     for ax, (env, split) in zip(axes[0], panels):
-        end = 0
+        end, interval = 0, 0
         for method in methods:
             curves = [c[split] for c in runs.get((env, method), {}).values() if split in c]
             if not curves:
                 continue
-            length = min(len(steps) for steps, _ in curves)  # seeds that ran as far
+            length = min(len(steps) for steps, _, _ in curves)  # seeds that ran as far
             with warnings.catch_warnings():  # updates before any seed's first episode stay nan
                 warnings.simplefilter("ignore", RuntimeWarning)
-                steps, means = curves[0][0][:length], np.array([m[:length] for _, m in curves])
+                steps, means = curves[0][0][:length], np.array([m[:length] for _, m, _ in curves])
                 mean = np.nanmean(means, axis=0)
                 sem = np.nanstd(means, axis=0, ddof=1) / np.sqrt(np.sum(~np.isnan(means), axis=0))
+            # the test levels are played every few updates: their trailing mean drawn at those updates only
+            drawn = np.any([fresh[:length] for _, _, fresh in curves], axis=0) if split == "test" else slice(None)
+            steps, mean, sem = steps[drawn], mean[drawn], sem[drawn]
             colour = plot.colour(method, methods)
             seeds = f"{len(curves)} seed{'s' * (len(curves) > 1)}"
             label = f"{plot.method_label(method)} ({seeds}{', mean +- standard error' * (len(curves) > 1)})"
-            ax.plot(steps, mean, color=colour, label=label)
+            ax.plot(steps, mean, "o-" if split == "test" else "-", ms=2.5, color=colour, label=label)
             if len(curves) > 1:
                 ax.fill_between(steps, mean - sem, mean + sem, color=colour, alpha=0.2, linewidth=0)
             end = max(end, steps[-1])
+            interval = int(np.median(np.diff(steps))) if len(steps) > 1 else interval
         points = [p for p in published.get((env, split), []) if p[0] <= end * 1.05]
         if points:
             step, mean, std = (np.array(column) for column in list(zip(*points))[:3])
@@ -164,7 +175,12 @@ def figure(runs, published, path):
             run_steps = [p[0] for p in points for _ in p[5]]
             run_values = [v for p in points for v in p[5]]
             ax.plot(run_steps, run_values, "x", color="grey", label="published PPO, each run")
-        ax.set(title=f"{env}, {split} levels", xlabel="environment steps", ylabel="mean return, last 100 episodes")
+        every = (
+            f"\n(our dots: the test levels, played every {interval:,} steps)" if split == "test" and interval else ""
+        )
+        ax.set(
+            title=f"{env}, {split} levels{every}", xlabel="environment steps", ylabel="mean return, last 100 episodes"
+        )
         ax.legend(fontsize="small")
     fig.tight_layout()
     fig.savefig(f"{path}.tmp.png", dpi=120)

@@ -33,6 +33,27 @@ def test_value_at_averages_the_seven_updates_centred_on_the_step_and_fewer_at_a_
     assert published_ppo.value_at(steps, with_nan, 200) == (3.5, 2)  # updates before any episode are left out
 
 
+def test_updates_with_episodes_marks_the_updates_by_which_a_new_episode_ended():
+    ended = published_ppo.updates_with_episodes([30, 5, 12], [10, 20, 30, 40])
+    assert ended.tolist() == [True, True, True, False]
+    assert published_ppo.updates_with_episodes([40, 40], [10, 20, 30, 40]).tolist() == [False, False, False, True]
+
+
+def test_the_figure_draws_the_test_return_at_the_updates_that_played_the_test_levels(tmp_path, monkeypatch):
+    for seed in (1, 2):
+        write_run(tmp_path / f"starpilot__gae__{seed}", 3.0, 2.0 + seed)
+    write_published(tmp_path / "published.csv")
+    figures = []
+    monkeypatch.setattr(published_ppo.plot.plt, "close", figures.append)
+    runs = [str(tmp_path / f"starpilot__gae__{seed}") for seed in (1, 2)]
+    published_ppo.main([*runs, "--published", str(tmp_path / "published.csv"), "--figure", str(tmp_path / "f.png")])
+    train, test = figures[0].axes
+    assert len(train.lines[0].get_xdata()) == 20 and train.get_title() == "starpilot, train levels"
+    assert test.lines[0].get_xdata().tolist() == [4000, 8000, 12000, 16000, 20000]  # every fourth update
+    assert test.lines[0].get_ydata().tolist() == [3.5] * 5 and test.lines[0].get_marker() == "o"
+    assert test.get_title() == "starpilot, test levels\n(our dots: the test levels, played every 4,000 steps)"
+
+
 def write_run(folder, train_return, test_return, updates=20, per_update=1000):
     """A Procgen-like run: a value loss per update, four training episodes per update, test episodes every
     fourth update, each of constant return."""
