@@ -1223,7 +1223,7 @@ class RunOutputs:
         self.args, self.path, self.tracking = args, path, None
         self.last_checkpoint = checkpoint["resumed_from"] if checkpoint else None
         self.stop_signal, self.handlers = stop
-        self.complete = checkpoint is not None and checkpoint["iteration"] == args.num_iterations
+        self.updates_done = checkpoint["iteration"] if checkpoint else 0
         if args.track:  # before the writer: wandb mirrors what it writes
             import wandb
 
@@ -1252,7 +1252,8 @@ class RunOutputs:
         recent = f"{np.mean(recent_returns):.{RETURN_DECIMALS}f}" if recent_returns else "n/a"
         progress = f"update {iteration}/{args.num_iterations}  step {global_step}  SPS {scalars['charts/SPS']}"
         print(f"{progress}  return (last {RETURN_WINDOW} episodes) {recent}", flush=True)
-        last = self.complete = iteration == args.num_iterations
+        self.updates_done = iteration
+        last = iteration == args.num_iterations
         if args.capture_video and (iteration == 1 or last or iteration % args.video_every == 0):
             os.makedirs(os.path.join(self.path, "videos"), exist_ok=True)
             path = os.path.join(self.path, "videos", f"update_{iteration:06d}.mp4")
@@ -1279,7 +1280,7 @@ class RunOutputs:
 
     def finish(self, model):
         """After the run: the final model (--save-model, unless stopped early), where the logs are, the exit status."""
-        stopped = self.stop_signal and not self.complete
+        stopped = self.stop_signal and self.updates_done < self.args.num_iterations
         if self.args.save_model and not stopped:
             save_atomically(model, os.path.join(self.path, "model.pt"))
         tensorboard = os.path.join(sys.prefix, "bin", "tensorboard")  # the one installed with this Python

@@ -20,6 +20,7 @@ import csv
 import os
 import sys
 import warnings
+from typing import NamedTuple
 
 import numpy as np
 
@@ -85,16 +86,24 @@ def read_published(path):
     return table
 
 
+class Curve(NamedTuple):
+    """One split of one run, per update: its step, the trailing mean return, whether a new episode ended in it."""
+
+    steps: np.ndarray
+    means: np.ndarray
+    fresh: np.ndarray
+
+
 def run_curves(path):
-    """{split: (update steps, trailing means, updates with new episodes)} of one run folder."""
+    """{split: Curve} of one run folder."""
     scalars = read_scalars(path, tags={"losses/value_loss", *SPLITS.values()})
     update_steps = np.array([s for s, _ in scalars.get("losses/value_loss", [])])
     curves = {}
     for split, tag in SPLITS.items():
         if scalars.get(tag) and len(update_steps):
             steps, returns = zip(*scalars[tag])
-            curves[split] = (update_steps, trailing_means(steps, returns, update_steps))
-            curves[split] += (updates_with_episodes(steps, update_steps),)
+            means = trailing_means(steps, returns, update_steps)
+            curves[split] = Curve(update_steps, means, updates_with_episodes(steps, update_steps))
     return curves
 
 
@@ -103,8 +112,9 @@ def compare(runs, published):
     rows = []
     for (env, method), seeds in sorted(runs.items()):
         for split in SPLITS:
+            curves = {seed: run[split] for seed, run in seeds.items() if split in run}
             for step, mean, std, lowest, highest, published_runs in published.get((env, split), []):
-                values = {seed: value_at(*curves[split][:2], step) for seed, curves in seeds.items() if split in curves}
+                values = {seed: value_at(curve.steps, curve.means, step) for seed, curve in curves.items()}
                 values = {seed: v for seed, v in values.items() if v[1]}
                 if len(values) < len(seeds):  # past some seed's end: not a like-for-like mean
                     continue
@@ -149,14 +159,14 @@ def figure(runs, published, path):
             curves = [c[split] for c in runs.get((env, method), {}).values() if split in c]
             if not curves:
                 continue
-            length = min(len(steps) for steps, _, _ in curves)  # seeds that ran as far
+            length = min(len(curve.steps) for curve in curves)  # seeds that ran as far
             with warnings.catch_warnings():  # updates before any seed's first episode stay nan
                 warnings.simplefilter("ignore", RuntimeWarning)
-                steps, means = curves[0][0][:length], np.array([m[:length] for _, m, _ in curves])
+                steps, means = curves[0].steps[:length], np.array([curve.means[:length] for curve in curves])
                 mean = np.nanmean(means, axis=0)
                 sem = np.nanstd(means, axis=0, ddof=1) / np.sqrt(np.sum(~np.isnan(means), axis=0))
             # the test levels are played every few updates: their trailing mean drawn at those updates only
-            drawn = np.any([fresh[:length] for _, _, fresh in curves], axis=0) if split == "test" else slice(None)
+            drawn = np.any([curve.fresh[:length] for curve in curves], axis=0) if split == "test" else slice(None)
             steps, mean, sem = steps[drawn], mean[drawn], sem[drawn]
             colour = plot.colour(method, methods)
             seeds = f"{len(curves)} seed{'s' * (len(curves) > 1)}"
