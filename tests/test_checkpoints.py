@@ -26,6 +26,12 @@ ENV = ["--env-id", "dm_control/cartpole-three_poles-v0"]
 TINY = ["--num-steps", "64", "--num-minibatches", "2", "--update-epochs", "1", "--no-compile"]
 
 
+def evaluate(*args):
+    """scripts/evaluate.py with args, its output captured."""
+    script = os.path.join(ROOT, "scripts", "evaluate.py")
+    return subprocess.run([sys.executable, script, *map(str, args)], capture_output=True, text=True, timeout=600)
+
+
 def command(run_dir, total, *flags):
     return [
         sys.executable,
@@ -445,17 +451,7 @@ def greedy_returns(model_path, episodes):
 
 def test_evaluate_script_reports_mean_and_std(tmp_path):
     subprocess.run(command(tmp_path, 64 * 2, "--save-model"), check=True, capture_output=True)
-    result = subprocess.run(
-        [
-            sys.executable,
-            os.path.join(ROOT, "scripts", "evaluate.py"),
-            os.path.join(tmp_path, "run", "model.pt"),
-            "--episodes",
-            "2",
-        ],
-        capture_output=True,
-        text=True,
-    )
+    result = evaluate(os.path.join(tmp_path, "run", "model.pt"), "--episodes", "2")
     assert result.returncode == 0, result.stderr
     line = result.stdout.strip().splitlines()[-1]
     assert line.startswith("dm_control/cartpole-three_poles-v0: return ") and "over 2 episodes" in line
@@ -466,28 +462,13 @@ def test_evaluate_script_reports_mean_and_std(tmp_path):
     saved["agent"] = {k: torch.full_like(v, float("nan")) for k, v in saved["agent"].items()}
     torch.save(saved, tmp_path / "nan.pt")
     uniform = [
-        subprocess.run(
-            [
-                sys.executable,
-                os.path.join(ROOT, "scripts", "evaluate.py"),
-                str(path),
-                "--episodes",
-                "2",
-                "--uniform-random",
-            ],
-            capture_output=True,
-            text=True,
-        )
+        evaluate(path, "--episodes", "2", "--uniform-random")
         for path in (os.path.join(tmp_path, "run", "model.pt"), tmp_path / "nan.pt")
     ]
     assert uniform[0].returncode == 0, uniform[0].stderr
     assert "(uniformly random actions)" in uniform[0].stdout and "nan" not in uniform[0].stdout
     assert uniform[1].returncode == 2 and "holds non-finite weights" in uniform[1].stderr
-    bad = subprocess.run(
-        [sys.executable, os.path.join(ROOT, "scripts", "evaluate.py"), str(tmp_path / "nope.pt")],
-        capture_output=True,
-        text=True,
-    )
+    bad = evaluate(tmp_path / "nope.pt")
     assert bad.returncode == 2 and "nope.pt" in bad.stderr
 
 
@@ -546,21 +527,8 @@ def test_procgen_sigterm_resume_save_model_and_evaluate(tmp_path):
     assert resumed.returncode == 0, resumed.stderr
     assert f"after update {stopped_at} " in resumed.stdout
     assert logged_steps(tmp_path) == list(range(steps_per_update, total + 1, steps_per_update))
-    result = subprocess.run(
-        [
-            sys.executable,
-            os.path.join(ROOT, "scripts", "evaluate.py"),
-            os.path.join(tmp_path, "run", "model.pt"),
-            "--episodes",
-            "2",
-            "--no-greedy",
-            "--video",
-            str(tmp_path / "eval" / "episode.mp4"),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
+    model = os.path.join(tmp_path, "run", "model.pt")
+    result = evaluate(model, "--episodes", "2", "--no-greedy", "--video", tmp_path / "eval" / "episode.mp4")
     assert result.returncode == 0, result.stderr
     video, *lines = result.stdout.strip().splitlines()
     assert video.startswith(f"video: {tmp_path / 'eval' / 'episode.mp4'} (")
@@ -568,19 +536,7 @@ def test_procgen_sigterm_resume_save_model_and_evaluate(tmp_path):
     assert all("over 2 episodes (sampled actions)" in line for line in lines)
     frames, size = video_frames(tmp_path / "eval" / "episode.mp4")
     assert frames >= 2 and size == (512, 512)
-    uniform = subprocess.run(
-        [
-            sys.executable,
-            os.path.join(ROOT, "scripts", "evaluate.py"),
-            os.path.join(tmp_path, "run", "model.pt"),
-            "--episodes",
-            "2",
-            "--uniform-random",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
+    uniform = evaluate(model, "--episodes", "2", "--uniform-random")
     assert uniform.returncode == 0, uniform.stderr
     assert uniform.stdout.count("over 2 episodes (uniformly random actions)") == 2
 
