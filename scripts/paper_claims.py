@@ -28,8 +28,9 @@ their mean with a bootstrap over pairs and the paired t interval (95%, as % of |
 permutation p (all 2^n sign patterns of the n differences; it cannot go below 2 / 2^n: 0.0625 at 5 pairs, 0.002
 at 10) and the smallest difference the paired t test finds at 80% power (two-sided 5%; the noncentral t). The
 verdict then uses the widest of the three difference intervals (unpaired percentile, paired bootstrap, paired
-t): a gain is ruled out only if every one rules it out, and shown only if every one shows it. --without S,T
-(repeatable; with --paired) adds the verdict over the pairs without seeds S and T, for a sensitivity check.
+t): a gain is ruled out only if every one rules it out, and shown only if every one shows it; P(X > Y), which
+reads the runs as unpaired, is reported but decides nothing. --without S,T (repeatable; with --paired) adds the
+verdict over the pairs without seeds S and T, for a sensitivity check.
 
 A verdict must hold across --draws bootstraps of other seeds (the intervals reported are seed 0's): one whose
 interval end lies so near a decision boundary (0.5, 0 or the margin) that the verdict changes from one draw to
@@ -183,11 +184,12 @@ def judge(relation, x_runs, y_runs, margin, reps, draws, paired):
     for seed in range(draws):
         p = bootstrap(probability_of_improvement, [xs, ys], reps, seed=seed)
         d = bootstrap(lambda a, b: (iqm(a) - iqm(b)) * scale, [xs, ys], reps, seed=seed)
-        low, high = d[1], d[2]
-        if paired:  # the widest of the intervals: each must rule a gain out, or show it
+        (p_low, p_high), (low, high) = p[1:], d[1:]
+        if paired:  # the widest of the difference intervals: each must rule a gain out, or show it
             b = bootstrap(lambda a: a.mean(axis=(-2, -1)), [differences[:, None]], reps, seed=seed)
             low, high = min(low, b[1], row["paired_t_ci_low"]), max(high, b[2], row["paired_t_ci_high"])
-        taken.setdefault(verdict(relation, p[1], p[2], low, high, margin), []).append(seed)
+            p_low, p_high = 0.0, 1.0  # P(X > Y) reads the runs as unpaired: it decides nothing here
+        taken.setdefault(verdict(relation, p_low, p_high, low, high, margin), []).append(seed)
         if seed == 0:  # the intervals reported
             row.update(zip(["p", "p_ci_low", "p_ci_high"], p))
             row.update(zip(["difference_pct", "difference_pct_ci_low", "difference_pct_ci_high"], d))
@@ -271,7 +273,7 @@ def write_claims(rows, out, margin, min_seeds, paired=False, without=()):
             " Read as pairs (--paired; seeds of X and Y paired by number): the mean of the pairs' differences X - Y "
             "as a % of |IQM(Y)| with a bootstrap over pairs and the paired t interval, the exact sign-flip p (at n "
             "pairs never below 2 / 2^n), the smallest difference the paired t test finds at 80% power; the verdict "
-            "uses the widest of the three intervals."
+            "uses the widest of the three intervals, and P(X > Y), an unpaired reading, decides nothing."
         )
     for r in rows:
         cells = ["", "", ""]

@@ -291,6 +291,25 @@ def test_the_widest_interval_decides_a_paired_verdict(tmp_path):
     assert (unpaired["verdict"], paired["verdict"]) == ("not reproduced", "undecided")
 
 
+def test_p_of_improvement_alone_shows_no_paired_gain(monkeypatch):
+    """P(X > Y)'s interval above 0.5 shows a gain unpaired; read as pairs, only the difference intervals decide,
+    and a paired t interval that holds 0 leaves the claim undecided."""
+    import numpy as np
+    import paper_claims
+
+    def bootstrap(statistic, samples, reps, seed=0):  # P's interval above 0.5; both bootstraps' differences above 0
+        return (0.7, 0.6, 0.9) if statistic is paper_claims.probability_of_improvement else (5.0, 1.0, 9.0)
+
+    monkeypatch.setattr(paper_claims, "bootstrap", bootstrap)
+    y = dict(enumerate(np.arange(100.0, 105.0), start=1))
+    x = {s: v + d for (s, v), d in zip(y.items(), [5.0, 5.0, 5.0, 5.0, -14.0])}  # paired t: 1.2 +- 10.6
+    seeds = {("env", "x"): {"final": x}, ("env", "y"): {"final": y}}
+    claims = [("X beats Y", "beats", "x", "y", ["env"], {"final return": "final"})]
+    [unpaired] = paper_claims.claim_rows(seeds, 10.0, 4, 100, claims, draws=1)
+    [paired] = paper_claims.claim_rows(seeds, 10.0, 4, 100, claims, draws=1, paired=True)
+    assert float(paired["paired_t_ci_low"]) < 0 < float(paired["paired_bootstrap_ci_low"])
+    assert (unpaired["verdict"], paired["verdict"]) == ("reproduced", "undecided")
+
 def test_sign_flip_p_and_without_needs_paired():
     from paper_claims import sign_flip_p
 
