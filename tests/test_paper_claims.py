@@ -310,6 +310,7 @@ def test_p_of_improvement_alone_shows_no_paired_gain(monkeypatch):
     assert float(paired["paired_t_ci_low"]) < 0 < float(paired["paired_bootstrap_ci_low"])
     assert (unpaired["verdict"], paired["verdict"]) == ("reproduced", "undecided")
 
+
 def test_sign_flip_p_and_without_needs_paired():
     from paper_claims import sign_flip_p
 
