@@ -84,7 +84,10 @@ def test_an_option_without_its_value_is_one_error_line(command, message):
     assert (result.returncode, result.stdout, result.stderr) == (2, "", message)
 
 
-DOCS = ["README.md", *sorted(os.path.relpath(p, ROOT) for p in glob.glob(os.path.join(ROOT, "docs", "*.md")))]
+DOCS = [
+    "README.md",
+    *sorted(os.path.relpath(p, ROOT) for p in glob.glob(os.path.join(ROOT, "docs", "**", "*.md"), recursive=True)),
+]
 SCRIPT_WORD = re.compile(r"(?:^|(?<=[\s(`]))((?:\./)?(?:scripts/\w+\.(?:py|sh)|ppo_\w+_bae\.py))(?=[\s`)]|$)")
 
 
