@@ -15,8 +15,8 @@ estimators), and a verdict:
 - "X is below Y" (a worse return, or a lower loss): the same with the signs turned.
 - "X does not beat Y": not reproduced if a gain is shown; reproduced if a gain of --margin % or more is ruled
   out; undecided otherwise.
-- "X matches Y": reproduced if the difference's interval lies inside +-margin %; not reproduced if P's interval
-  is clear of 0.5; undecided otherwise.
+- "X matches Y": reproduced if the difference's interval lies inside +-margin %; not reproduced if a difference
+  is shown (P's interval clear of 0.5, or the difference's clear of 0); undecided otherwise.
 
 Each row also gives the exact two-sided permutation p of the difference of the seeds' means (every split of the
 pooled seeds into groups of X's and Y's sizes; no bootstrap, no draw), a check beside the verdict that is not
@@ -99,7 +99,7 @@ def verdict(relation, p_low, p_high, d_low, d_high, margin):
     if relation == "matches":
         if -margin < d_low and d_high < margin:
             return "reproduced"
-        return "not reproduced" if p_low > 0.5 or p_high < 0.5 else "undecided"
+        return "not reproduced" if p_low > 0.5 or p_high < 0.5 or d_low > 0 or d_high < 0 else "undecided"
     raise ValueError(f"unknown relation {relation!r}")
 
 
@@ -182,7 +182,8 @@ def judge(relation, x_runs, y_runs, margin, reps, draws, paired):
         )
     taken = {}  # verdict: the draws (bootstrap seeds) that gave it
     for seed in range(draws):
-        p = bootstrap(probability_of_improvement, [xs, ys], reps, seed=seed)
+        if not paired or seed == 0:  # paired, P is only reported: seed 0's
+            p = bootstrap(probability_of_improvement, [xs, ys], reps, seed=seed)
         d = bootstrap(lambda a, b: (iqm(a) - iqm(b)) * scale, [xs, ys], reps, seed=seed)
         (p_low, p_high), (low, high) = p[1:], d[1:]
         if paired:  # the widest of the difference intervals: each must rule a gain out, or show it

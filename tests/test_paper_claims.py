@@ -35,6 +35,8 @@ COLUMNS += ["value_loss_mean", "policy_loss_mean", "sps"]
         ("matches", (0.55, 1.0), (+1.0, +9.0), "reproduced"),  # within the margin, though P is clear of 0.5
         ("matches", (0.55, 1.0), (+1.0, +25.0), "not reproduced"),
         ("matches", (0.2, 0.8), (-9.0, +11.0), "undecided"),
+        ("matches", (0.2, 0.8), (+11.0, +25.0), "not reproduced"),  # a difference shown, though P is not clear
+        ("matches", (0.0, 1.0), (-25.0, -0.5), "not reproduced"),  # so with --paired, where P decides nothing
     ],
 )
 def test_verdict_rules(relation, p, difference, expected):
