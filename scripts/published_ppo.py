@@ -237,6 +237,9 @@ def main(argv=None):
             f"{r['env']:10s} {r['method']:10s} {r['split']:5s} {r['step']:9d} {r['seeds']:5d} {r['updates']:3d} "
             f"{r['ours_mean']:7.2f} {theirs:>14s}  {inside}"
         )
+    if not rows:  # a run in progress, short of the published table's first step
+        first = min(row[0] for env, _ in runs for split in SPLITS for row in published.get((env, split), []))
+        print(f"(no row yet: the published table starts at {first:,} steps, and a run here has not reached it)")
     if args.csv:
         with open(f"{args.csv}.tmp", "w", newline="") as f:
             writer = csv.DictWriter(f, fieldnames=list(rows[0]) if rows else ["env"])

@@ -143,6 +143,15 @@ def test_the_command_line_prints_the_table(tmp_path):
     assert ["starpilot", "bae", "test", "20000", "1", "4", "2.00", "1.00", "+-", "0.50", "runs"] in lines
 
 
+def test_runs_short_of_the_first_published_step_get_a_line_saying_so(tmp_path, capsys):
+    write_run(tmp_path / "starpilot__gae__1", 3.0, 2.0, updates=5)  # to 5,000 steps; the table starts at 10,000
+    write_published(tmp_path / "published.csv")
+    published_ppo.main([str(tmp_path / "starpilot__gae__1"), "--published", str(tmp_path / "published.csv")])
+    assert capsys.readouterr().out.splitlines()[1:] == [
+        "(no row yet: the published table starts at 10,000 steps, and a run here has not reached it)"
+    ]
+
+
 def test_the_committed_published_table_holds_starpilot_train_and_test():
     published = published_ppo.read_published(published_ppo.PUBLISHED)
     assert published["starpilot", "train"][1] == (1000000, 7.33, 0.12, 7.19, 7.4, (7.39, 7.19, 7.4))
