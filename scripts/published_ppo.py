@@ -191,6 +191,7 @@ def figure(runs, published, path):
         ax.set(
             title=f"{env}, {split} levels{every}", xlabel="environment steps", ylabel="mean return, last 100 episodes"
         )
+        ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))  # as plot.py: no crowded 6-digit ticks
         ax.legend(fontsize="small")
     fig.tight_layout()
     fig.savefig(f"{path}.tmp.png", dpi=120)
