@@ -518,6 +518,24 @@ def test_the_procgen_pairs_report_regenerates_from_the_finished_pairs(tmp_path):
 
 
 @pytest.mark.slow
+def test_the_miner_report_regenerates_from_the_miner_pair(tmp_path):
+    """docs/results/procgen_pairs/miner_report: what plot.py and published_ppo.py make of the Miner pair's
+    committed runs (RESULTS.md's commands)."""
+    pairs = os.path.join(ROOT, "docs", "results", "procgen_pairs")
+    runs = [os.path.join(pairs, f"miner__{method}__1") for method in ("gae", "bae")]
+    commands = [
+        ["plot.py", pairs, "--envs", "miner", "--out", str(tmp_path)],
+        ["published_ppo.py", *runs, "--csv", str(tmp_path / "published_ppo.csv")],
+    ]
+    for script, *args in commands:
+        result = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", script), *args], capture_output=True)
+        assert result.returncode == 0, result.stderr
+    for name in ("results.csv", "comparison.csv", "seeds.csv", "published_ppo.csv"):
+        with open(os.path.join(pairs, "miner_report", name)) as committed, open(tmp_path / name) as regenerated:
+            assert same_table(list(csv.DictReader(regenerated)), list(csv.DictReader(committed))), name
+
+
+@pytest.mark.slow
 def test_committed_study_tables_regenerate_from_the_committed_logs(tmp_path):
     """docs/results/bae_study/tables: what scripts/bae_study_report.sh makes of the study's committed runs and
     the committed GAE and BAE seeds 1-10 (RESULTS.md's command)."""
@@ -921,6 +939,48 @@ def test_results_md_quotes_the_procgen_pairs_claims_table():
         for r in claims
     ]
     assert table == expected
+
+
+@pytest.mark.parametrize(
+    "report,section", [("report", "### Against the published PPO"), ("miner_report", "### Miner: a learning check")]
+)
+def test_results_md_quotes_the_published_ppo_tables(report, section):
+    """docs/RESULTS.md's tables against the published PPO are the report's published_ppo.csv (ours: mean +- its
+    standard error and each seed where there are several, and where the seeds lie against the published runs)
+    and the published table's mean +- std [range of its runs], to the digits printed."""
+    import published_ppo
+
+    with open(os.path.join(ROOT, "docs", "results", "procgen_pairs", report, "published_ppo.csv")) as f:
+        rows = list(csv.DictReader(f))
+    published = published_ppo.read_published(
+        os.path.join(ROOT, "docs", "results", "published", "procgen_ppo_easy200.csv")
+    )
+    with open(os.path.join(ROOT, "docs", "RESULTS.md")) as f:
+        text = f.read().split(section)[1].split("\n### ")[0]
+    table = {
+        line.strip("| ").split(" | ")[0]: line.strip("| ").split(" | ")[1:]
+        for line in text.splitlines()
+        if line[:2] == "| "
+    }
+    env = rows[0]["env"]
+    columns = [(step, split) for split in ("train", "test") for step in (500_000, 1_000_000)]
+    assert table[env] == [f"{step / 1e6:g}M {split}" for step, split in columns]
+    for method in ("gae", "bae"):
+        cells = {(int(r["step"]), r["split"]): r for r in rows if r["method"] == method}
+        expected = []
+        for column in columns:
+            r = cells[column]
+            spread = f" +- {float(r['ours_sem']):.2f} ({r['per_seed'].replace(' ', ', ')})" * (int(r["seeds"]) > 1)
+            counts = [
+                (r[f"seeds_{side}_runs"], word) for side, word in (("below",) * 2, ("within", "inside"), ("above",) * 2)
+            ]
+            where = ", ".join(f"{n} {word}" for n, word in counts if n != "0")
+            expected.append(f"{float(r['ours_mean']):.2f}{spread}; {where}")
+        assert table[f"{method.upper()}-PPO"] == expected, method
+    points = {(split, point[0]): point for (e, split), curve in published.items() if e == env for point in curve}
+    assert table["published PPO, mean +- std [range of the 3 runs]"] == [
+        "{1:.2f} +- {2:.2f} [{3:.2f}, {4:.2f}]".format(*points[split, step]) for step, split in columns
+    ]
 
 
 @pytest.mark.parametrize(
