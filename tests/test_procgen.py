@@ -220,7 +220,7 @@ def test_the_default_precision_is_the_machines_fastest_logged_per_update_and_cho
 
 
 @pytest.mark.parametrize("native", [False, True])
-def test_bf16_on_a_cpu_without_native_bf16_warns_once(native, monkeypatch, capsys):
+def test_bf16_on_a_cpu_without_native_bf16_warns_once(native, monkeypatch, capsys, tmp_path):
     monkeypatch.setattr(ppo_procgen_bae, "cpu_has_native_bf16", lambda: native)
     monkeypatch.setattr(ppo_procgen_bae.torch.cuda, "is_available", lambda: False)
 
@@ -232,7 +232,7 @@ def test_bf16_on_a_cpu_without_native_bf16_warns_once(native, monkeypatch, capsy
 
     monkeypatch.setattr(ppo_procgen_bae, "make_train_envs", stop)
     with pytest.raises(Built):
-        ppo_procgen_bae.main(["--bf16", "--run-dir", "/nonexistent-run-dir"])
+        ppo_procgen_bae.main(["--bf16", "--run-dir", str(tmp_path)])
     warnings = [line for line in capsys.readouterr().err.splitlines() if "bfloat16" in line]
     if native:
         assert warnings == []
