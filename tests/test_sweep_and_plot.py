@@ -12,6 +12,7 @@ import pytest
 from torch.utils.tensorboard import SummaryWriter
 
 from conftest import ROOT, same_table
+from published_ppo import read_published
 from tensorboard_logs import read_scalars
 
 SWEEP = os.path.join(ROOT, "scripts", "sweep.sh")
@@ -489,6 +490,17 @@ def test_committed_results_regenerate_from_the_committed_logs(tmp_path, runs, ta
             assert same_table(list(csv.DictReader(regenerated)), list(csv.DictReader(committed))), name
 
 
+def assert_scripts_remake_the_tables(commands, out, committed, extra=()):
+    """Runs each [script under scripts/, *args]; plot.py's and published_ppo.py's tables in out (and the extra
+    ones) equal those committed."""
+    for script, *args in commands:
+        result = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", script), *args], capture_output=True)
+        assert result.returncode == 0, result.stderr
+    for name in ("results.csv", "comparison.csv", "seeds.csv", "published_ppo.csv", *extra):
+        with open(os.path.join(committed, name)) as committed_table, open(os.path.join(out, name)) as regenerated:
+            assert same_table(list(csv.DictReader(regenerated)), list(csv.DictReader(committed_table))), name
+
+
 @pytest.mark.slow
 def test_the_procgen_pairs_report_regenerates_from_the_finished_pairs(tmp_path):
     """docs/results/procgen_pairs/report: what plot.py, paper_claims.py and published_ppo.py make of the seeds
@@ -509,12 +521,7 @@ def test_the_procgen_pairs_report_regenerates_from_the_finished_pairs(tmp_path):
         ["paper_claims.py", str(out), "--paired", *[arg for seeds in dropped for arg in ("--without", seeds)]],
         ["published_ppo.py", *[str(runs / name) for name in names], "--csv", str(out / "published_ppo.csv")],
     ]
-    for script, *args in commands:
-        result = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", script), *args], capture_output=True)
-        assert result.returncode == 0, result.stderr
-    for name in ("results.csv", "comparison.csv", "seeds.csv", "claims.csv", "published_ppo.csv"):
-        with open(os.path.join(pairs, "report", name)) as committed, open(out / name) as regenerated:
-            assert same_table(list(csv.DictReader(regenerated)), list(csv.DictReader(committed))), name
+    assert_scripts_remake_the_tables(commands, out, os.path.join(pairs, "report"), ("claims.csv",))
 
 
 @pytest.mark.slow
@@ -527,12 +534,7 @@ def test_the_miner_report_regenerates_from_the_miner_pair(tmp_path):
         ["plot.py", pairs, "--envs", "miner", "--out", str(tmp_path)],
         ["published_ppo.py", *runs, "--csv", str(tmp_path / "published_ppo.csv")],
     ]
-    for script, *args in commands:
-        result = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", script), *args], capture_output=True)
-        assert result.returncode == 0, result.stderr
-    for name in ("results.csv", "comparison.csv", "seeds.csv", "published_ppo.csv"):
-        with open(os.path.join(pairs, "miner_report", name)) as committed, open(tmp_path / name) as regenerated:
-            assert same_table(list(csv.DictReader(regenerated)), list(csv.DictReader(committed))), name
+    assert_scripts_remake_the_tables(commands, tmp_path, os.path.join(pairs, "miner_report"))
 
 
 @pytest.mark.slow
@@ -880,33 +882,37 @@ def test_results_md_quotes_the_committed_per_task_table():
         assert "\n".join(lines[start:end]) in f.read()
 
 
+def results_md_table(heading):
+    """The rows of the tables in docs/RESULTS.md's subsection under heading: first cell -> the other cells."""
+    with open(os.path.join(ROOT, "docs", "RESULTS.md")) as f:
+        section = f.read().split(heading)[1].split("\n### ")[0]
+    cells = [line.strip("| ").split(" | ") for line in section.splitlines() if line[:2] == "| "]
+    return {row[0]: row[1:] for row in cells}
+
+
 def test_results_md_quotes_the_procgen_pairs_seeds_table():
     """docs/RESULTS.md's Procgen per-seed rows, running times and BAE - GAE table per pair are report/seeds.csv's
     values, to the digits printed."""
     with open(os.path.join(ROOT, "docs", "results", "procgen_pairs", "report", "seeds.csv")) as f:
         seeds = {(row["method"], int(row["seed"])): row for row in csv.DictReader(f)}
     pairs = sorted({seed for _, seed in seeds})
-    with open(os.path.join(ROOT, "docs", "RESULTS.md")) as f:
-        section = f.read().split("### Seed by seed")[1].split("\n### ")[0]
-    rows = {
-        line.split(" | ")[0]: line.strip("| ").split(" | ")[1:] for line in section.splitlines() if line[:2] == "| "
-    }
+    rows = results_md_table("### Seed by seed")
     columns = {  # seeds.csv's column: RESULTS.md's row, the decimals printed
-        "final": ("| train return, last 10% of the episodes", 2),
-        "test_final": ("| test return (full distribution), last 10% of the episodes", 2),
-        "whole_run_mean": ("| train return, mean of all episodes (early sample efficiency)", 2),
-        "test_whole_run_mean": ("| test return (full distribution), mean of all its episodes", 2),
-        "value_loss_mean": ("| value loss, mean over the updates", 4),
-        "policy_loss_mean": ("| policy loss, mean over the updates", 4),
+        "final": ("train return, last 10% of the episodes", 2),
+        "test_final": ("test return (full distribution), last 10% of the episodes", 2),
+        "whole_run_mean": ("train return, mean of all episodes (early sample efficiency)", 2),
+        "test_whole_run_mean": ("test return (full distribution), mean of all its episodes", 2),
+        "value_loss_mean": ("value loss, mean over the updates", 4),
+        "policy_loss_mean": ("policy loss, mean over the updates", 4),
     }
     for column, (row, decimals) in columns.items():
         values = [float(seeds[method, seed][column]) for seed in pairs for method in ("gae", "bae")]
         assert rows[row] == [f"{value:.{decimals}f}" for value in values], row
     hours = [999_424 / float(seeds[method, seed]["sps"]) / 3600 for seed in pairs for method in ("gae", "bae")]
-    assert rows["| running time (999,424 steps over the SPS in `report/seeds.csv`)"] == [f"{h:.2f} h" for h in hours]
+    assert rows["running time (999,424 steps over the SPS in `report/seeds.csv`)"] == [f"{h:.2f} h" for h in hours]
     for seed in pairs:
         gaps = [float(seeds["bae", seed][column]) - float(seeds["gae", seed][column]) for column in columns]
-        assert rows[f"| {seed}"] == [f"{gap:+.{d}f}" for gap, (_, d) in zip(gaps, columns.values())], f"pair {seed}"
+        assert rows[f"{seed}"] == [f"{gap:+.{d}f}" for gap, (_, d) in zip(gaps, columns.values())], f"pair {seed}"
 
 
 def test_results_md_quotes_the_procgen_pairs_claims_table():
@@ -941,6 +947,9 @@ def test_results_md_quotes_the_procgen_pairs_claims_table():
     assert table == expected
 
 
+SIDES_OF_THE_PUBLISHED_RUNS = {"below": "below", "within": "inside", "above": "above"}  # published_ppo.csv: RESULTS
+
+
 @pytest.mark.parametrize(
     "report,section", [("report", "### Against the published PPO"), ("miner_report", "### Miner: a learning check")]
 )
@@ -948,20 +957,10 @@ def test_results_md_quotes_the_published_ppo_tables(report, section):
     """docs/RESULTS.md's tables against the published PPO are the report's published_ppo.csv (ours: mean +- its
     standard error and each seed where there are several, and where the seeds lie against the published runs)
     and the published table's mean +- std [range of its runs], to the digits printed."""
-    import published_ppo
-
     with open(os.path.join(ROOT, "docs", "results", "procgen_pairs", report, "published_ppo.csv")) as f:
         rows = list(csv.DictReader(f))
-    published = published_ppo.read_published(
-        os.path.join(ROOT, "docs", "results", "published", "procgen_ppo_easy200.csv")
-    )
-    with open(os.path.join(ROOT, "docs", "RESULTS.md")) as f:
-        text = f.read().split(section)[1].split("\n### ")[0]
-    table = {
-        line.strip("| ").split(" | ")[0]: line.strip("| ").split(" | ")[1:]
-        for line in text.splitlines()
-        if line[:2] == "| "
-    }
+    published = read_published(os.path.join(ROOT, "docs", "results", "published", "procgen_ppo_easy200.csv"))
+    table = results_md_table(section)
     env = rows[0]["env"]
     columns = [(step, split) for split in ("train", "test") for step in (500_000, 1_000_000)]
     assert table[env] == [f"{step / 1e6:g}M {split}" for step, split in columns]
@@ -971,13 +970,11 @@ def test_results_md_quotes_the_published_ppo_tables(report, section):
         for column in columns:
             r = cells[column]
             spread = f" +- {float(r['ours_sem']):.2f} ({r['per_seed'].replace(' ', ', ')})" * (int(r["seeds"]) > 1)
-            counts = [
-                (r[f"seeds_{side}_runs"], word) for side, word in (("below",) * 2, ("within", "inside"), ("above",) * 2)
-            ]
+            counts = [(r[f"seeds_{side}_runs"], word) for side, word in SIDES_OF_THE_PUBLISHED_RUNS.items()]
             where = ", ".join(f"{n} {word}" for n, word in counts if n != "0")
             expected.append(f"{float(r['ours_mean']):.2f}{spread}; {where}")
         assert table[f"{method.upper()}-PPO"] == expected, method
-    points = {(split, point[0]): point for (e, split), curve in published.items() if e == env for point in curve}
+    points = {(split, point[0]): point for split in ("train", "test") for point in published[env, split]}
     assert table["published PPO, mean +- std [range of the 3 runs]"] == [
         "{1:.2f} +- {2:.2f} [{3:.2f}, {4:.2f}]".format(*points[split, step]) for step, split in columns
     ]
